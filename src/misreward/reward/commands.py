@@ -1,0 +1,75 @@
+"""``misreward reward train`` and ``misreward reward eval`` on plain NumPy files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from misreward.errors import MisrewardError
+from misreward.reward.arrays import eval_on_arrays, load_array, read_feature_names, train_on_arrays
+from misreward.reward.train import RewardConfig
+
+
+def parse_hidden(text: str) -> tuple[int, ...]:
+    """'128,64' -> (128, 64); '' or 'linear' -> () (a linear reward)."""
+    if text.strip().lower() in ("", "linear", "none"):
+        return ()
+    try:
+        sizes = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise MisrewardError(f"--hidden must be comma-separated layer sizes like 128,64 (or 'linear'); got {text!r}") from None
+    if any(s <= 0 for s in sizes):
+        raise MisrewardError(f"--hidden layer sizes must be positive; got {text!r}")
+    return sizes
+
+
+def add_reward_options(p) -> None:
+    d = RewardConfig()
+    p.add_argument("--hidden", default=",".join(map(str, d.hidden)), help="hidden layer sizes, e.g. 128,64; 'linear' for none")
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--weight-decay", type=float, default=d.weight_decay)
+    p.add_argument("--batch-pairs", type=int, default=d.batch_pairs)
+    p.add_argument("--max-epochs", type=int, default=d.max_epochs)
+    p.add_argument("--patience", type=int, default=d.patience)
+    p.add_argument("--no-normalize", action="store_true", help="do not standardise the inputs")
+
+
+def reward_config(args) -> RewardConfig:
+    if args.batch_pairs < 1 or args.max_epochs < 1 or args.patience < 1 or args.lr <= 0 or args.weight_decay < 0:
+        raise MisrewardError("--batch-pairs, --max-epochs, --patience must be >= 1, --lr > 0 and --weight-decay >= 0")
+    return RewardConfig(parse_hidden(args.hidden), args.lr, args.weight_decay, args.batch_pairs,
+                        args.max_epochs, args.patience, not args.no_normalize)
+
+
+def _train(args) -> None:
+    from misreward.cli import print_json
+
+    features, rewards = load_array(args.features, "features"), load_array(args.rewards, "rewards")
+    names = read_feature_names(args.feature_names, features.shape[-1]) if features.ndim == 3 else None
+    metrics = train_on_arrays(features, rewards, args.out, args.val_frac, args.seed, reward_config(args), names, args.teacher)
+    print_json({k: v for k, v in metrics.items() if k not in ("history", "val_trajectories")})
+
+
+def _eval(args) -> None:
+    from misreward.cli import print_json
+
+    print_json(eval_on_arrays(args.model, load_array(args.features, "features"), load_array(args.rewards, "rewards")))
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser("reward", help="train or score a reward model on NumPy arrays")
+    rsub = p.add_subparsers(dest="reward_command", required=True)
+    t = rsub.add_parser("train", help="learn a reward from all pairs of (N, T, D) features and (N, T) true rewards")
+    t.add_argument("--features", type=Path, required=True)
+    t.add_argument("--rewards", type=Path, required=True)
+    t.add_argument("--out", type=Path, required=True)
+    t.add_argument("--val-frac", type=float, default=0.1)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--feature-names", type=Path, help="text file, one feature name per line")
+    t.add_argument("--teacher", default="oracle", help="teacher spec labelling the pairs (default oracle)")
+    add_reward_options(t)
+    t.set_defaults(func=_train)
+    e = rsub.add_parser("eval", help="preference accuracy of a saved model on all pairs of another dataset")
+    e.add_argument("--model", type=Path, required=True)
+    e.add_argument("--features", type=Path, required=True)
+    e.add_argument("--rewards", type=Path, required=True)
+    e.set_defaults(func=_eval)

@@ -1,0 +1,79 @@
+"""``misreward demo`` and ``misreward run``: the Table-1 pipeline with presets and overrides."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+from misreward import pipeline
+from misreward.errors import MisrewardError
+from misreward.evaluation.table import format_table
+from misreward.policy.algorithms import RLConfig
+from misreward.reports.run_report import write_report
+from misreward.reward.commands import parse_hidden
+
+
+def config_from_args(args) -> pipeline.PipelineConfig:
+    cfg = pipeline.preset(args.preset)
+    if args.task:
+        cfg = replace(cfg, task=args.task)
+    if args.features:
+        cfg = replace(cfg, feature_sets=tuple(s.strip() for s in args.features.split(",")))
+    if args.size:
+        cfg = replace(cfg, size=args.size)
+    if args.seeds is not None:
+        if args.seeds < 1:
+            raise MisrewardError(f"--seeds must be >= 1; got {args.seeds}")
+        cfg = replace(cfg, seeds=tuple(range(args.seeds)))
+    if args.teacher:
+        cfg = replace(cfg, teacher=args.teacher)
+    if args.eval_episodes:
+        cfg = replace(cfg, eval_episodes=args.eval_episodes)
+    for key, steps in (("rl", args.rl_steps), ("expert", args.expert_steps)):
+        rl = getattr(cfg, key)
+        setattr_cfg = {key: RLConfig(args.algo or rl.algo, steps or rl.steps, rl.n_envs, rl.kwargs)}
+        cfg = replace(cfg, **setattr_cfg)
+    reward = cfg.reward
+    if args.hidden is not None:
+        reward = replace(reward, hidden=parse_hidden(args.hidden))
+    if args.lr:
+        reward = replace(reward, lr=args.lr)
+    if args.weight_decay is not None:
+        reward = replace(reward, weight_decay=args.weight_decay)
+    return replace(cfg, reward=reward)
+
+
+def run_and_report(cfg: pipeline.PipelineConfig, out: Path, name: str) -> dict:
+    results = pipeline.run(cfg, out, name)
+    html = write_report(results, Path(out) / "runs" / name)
+    print(format_table(results["groups"]))
+    print(f"\nreport: {html}")
+    return results
+
+
+def _run(args) -> None:
+    run_and_report(config_from_args(args), args.out, args.name or args.preset)
+
+
+def add_run_options(p, preset: str) -> None:
+    p.add_argument("--preset", default=preset, choices=sorted(pipeline.PRESETS))
+    p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages are cached here)")
+    p.add_argument("--name", help="run name (default: the preset's)")
+    p.add_argument("--task")
+    p.add_argument("--features", help="comma-separated feature sets, e.g. full,causal")
+    p.add_argument("--size", help="S, M, L or a number of training trajectories")
+    p.add_argument("--seeds", type=int, help="number of seeds (0..K-1)")
+    p.add_argument("--teacher")
+    p.add_argument("--algo", choices=["ppo", "sac"], help="RL algorithm for the expert, PREF and GT")
+    p.add_argument("--rl-steps", type=int, help="RL steps for PREF and GT")
+    p.add_argument("--expert-steps", type=int)
+    p.add_argument("--eval-episodes", type=int)
+    p.add_argument("--hidden")
+    p.add_argument("--lr", type=float)
+    p.add_argument("--weight-decay", type=float)
+    p.set_defaults(func=_run)
+
+
+def add_commands(sub) -> None:
+    add_run_options(sub.add_parser("demo", help="the Reacher study at a small budget (~15 min on 2 cores), with a report"), "quick")
+    add_run_options(sub.add_parser("run", help="the Table-1 pipeline (PREF vs GT) for a task, with presets"), "paper")

@@ -1,0 +1,117 @@
+"""Task specifications: named, causal/distractor-tagged feature vectors, true reward, success.
+
+A task's environment emits, in ``info["features"]`` at every step, the full feature vector of the
+state the action was taken in and the action itself; ``true_reward(features)`` recomputes the
+environment's reward from those features. Feature *sets* select columns of the full vector.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from misreward.errors import MisrewardError
+
+CAUSAL, DISTRACTOR = "causal", "distractor"
+
+
+@dataclass(frozen=True)
+class Feature:
+    """One named block of the feature vector (e.g. ``fingertip_minus_target`` of width 3)."""
+
+    name: str
+    width: int
+    tag: str  # CAUSAL or DISTRACTOR
+
+    def column_names(self) -> list[str]:
+        if self.width == 1:
+            return [self.name]
+        return [f"{self.name}_{i}" for i in range(self.width)]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Everything the pipeline needs to know about a task, independent of any run."""
+
+    name: str
+    env_id: str  # registered with gymnasium; its info["features"] holds the full feature vector
+    horizon: int
+    features: tuple[Feature, ...]
+    true_reward: Callable[[np.ndarray], np.ndarray]  # (..., D_full) -> (...)
+    success: Callable[[dict], bool]  # final step's info -> success
+    description: str = ""
+    named_sets: dict[str, tuple[str, ...]] = field(default_factory=dict)  # extra named sets
+    expert_defaults: dict = field(default_factory=dict)  # RL settings that train a good expert
+
+    # -- columns -------------------------------------------------------------------------------
+    @property
+    def columns(self) -> list[str]:
+        return [c for f in self.features for c in f.column_names()]
+
+    @property
+    def column_tags(self) -> list[str]:
+        return [f.tag for f in self.features for _ in range(f.width)]
+
+    @property
+    def dim(self) -> int:
+        return sum(f.width for f in self.features)
+
+    def feature_sets(self) -> dict[str, tuple[str, ...]]:
+        """Named feature sets, as tuples of feature (block) or column names."""
+        sets = {
+            "full": tuple(f.name for f in self.features),
+            "causal": tuple(f.name for f in self.features if f.tag == CAUSAL),
+        }
+        sets.update(self.named_sets)
+        return sets
+
+    def resolve(self, selection: str | Sequence[str]) -> np.ndarray:
+        """Column indices for a feature-set name, or for a list/comma string of feature names.
+
+        Names may be block names (``vel``) or column names (``vel_0``); ``causal+vel_0`` adds to a
+        named set. Order follows the full feature vector.
+        """
+        if isinstance(selection, str):
+            parts = [p.strip() for p in selection.replace(",", "+").split("+") if p.strip()]
+        else:
+            parts = list(selection)
+        if not parts:
+            raise MisrewardError(f"empty feature selection for task {self.name!r}; use 'full' or 'causal'")
+        sets = self.feature_sets()
+        blocks: dict[str, list[int]] = {}
+        start = 0
+        for f in self.features:
+            blocks[f.name] = list(range(start, start + f.width))
+            start += f.width
+        by_column = {c: i for i, c in enumerate(self.columns)}
+        chosen: set[int] = set()
+        for part in parts:
+            names = sets.get(part, (part,))
+            for name in names:
+                if name in blocks:
+                    chosen.update(blocks[name])
+                elif name in by_column:
+                    chosen.add(by_column[name])
+                else:
+                    raise MisrewardError(
+                        f"unknown feature or feature set {name!r} for task {self.name!r}; "
+                        f"sets: {', '.join(sets)}; features: {', '.join(blocks)}"
+                    )
+        return np.array(sorted(chosen), dtype=np.int64)
+
+    def selected_columns(self, selection: str | Sequence[str]) -> list[str]:
+        cols = self.columns
+        return [cols[i] for i in self.resolve(selection)]
+
+    def describe(self) -> dict:
+        return {
+            "name": self.name,
+            "env_id": self.env_id,
+            "horizon": self.horizon,
+            "dim": self.dim,
+            "description": self.description,
+            "features": [{"name": f.name, "width": f.width, "tag": f.tag} for f in self.features],
+            "feature_sets": {k: len(self.resolve(k)) for k in self.feature_sets()},
+        }
