@@ -75,7 +75,9 @@ def run_stage(root: Path, stage: str, config: Any, build: Callable[[Path], None]
         write_json(tmp / CONFIG_FILE, {"stage": stage, "config": config})
         build(tmp)
         (tmp / DONE_FILE).write_text("")
-        if final.exists():  # a stale, unfinished directory from an older layout
+        if is_done(final):  # another process finished the same stage meanwhile: keep theirs
+            return final
+        if final.exists():  # an unfinished leftover
             shutil.rmtree(final)
         os.replace(tmp, final)
     finally:
