@@ -1,0 +1,89 @@
+"""Lunar Lander and HalfCheetah: Gymnasium's own environments, our features."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from misreward import tasks
+from misreward.tasks.lunar_lander import shaping
+
+
+def test_lunar_lander_layout():
+    spec = tasks.get("lunar_lander")
+    assert spec.dim == 15 and spec.horizon == 1000
+    assert spec.selected_columns("causal") == ["x", "y", "vx", "vy", "angle", "leg_contact_0", "leg_contact_1",
+                                               "action_0", "action_1", "action_2", "action_3"]
+    assert len(spec.resolve("full")) == 12 and list(spec.resolve("full+state")) == list(range(15))
+    assert spec.column_tags[5] == "distractor" and spec.column_tags.count("distractor") == 1
+
+
+def test_lunar_lander_true_reward_every_step_and_terminal_events():
+    spec = tasks.get("lunar_lander")
+    env = gym.make("misreward/LunarLander-v0")
+    seen_terminal = 0
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        env.action_space.seed(seed)
+        prev = shaping(obs)
+        for t in range(1000):
+            obs, r, terminated, truncated, info = env.step(env.action_space.sample())
+            f = info["features"]
+            assert f.shape == (15,) and f[8:12].sum() == 1
+            assert f[12] == pytest.approx(prev, abs=1e-3)  # the previous step's potential
+            assert spec.true_reward(f) == pytest.approx(r, abs=1e-3)
+            prev = shaping(obs)
+            if terminated or truncated:
+                break
+        seen_terminal += terminated
+        assert abs(r) == 100 and f[13] + f[14] >= 1  # random play ends in a crash / rest event
+        assert not spec.success(info)  # random play doesn't land on the pad
+    assert seen_terminal == 3
+
+
+def test_lunar_lander_heuristic_lands_and_succeeds():
+    from gymnasium.envs.box2d.lunar_lander import heuristic
+    spec = tasks.get("lunar_lander")
+    env = gym.make("misreward/LunarLander-v0")
+    obs, _ = env.reset(seed=1)
+    total = 0.0
+    for _ in range(1000):
+        obs, r, terminated, truncated, info = env.step(heuristic(env.unwrapped, obs))
+        total += r
+        if terminated or truncated:
+            break
+    assert total > 200 and spec.success(info) and info["features"][14] == 1
+
+
+def test_half_cheetah_layout_reward_and_success():
+    spec = tasks.get("half_cheetah")
+    assert spec.dim == 24 and spec.selected_columns("causal")[0] == "x_velocity"
+    env = gym.make("misreward/HalfCheetah-v0")
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    for t in range(1000):
+        _, r, terminated, truncated, info = env.step(env.action_space.sample())
+        f = info["features"]
+        assert f.shape == (24,)
+        assert spec.true_reward(f) == pytest.approx(r, abs=1e-5)
+        assert f[17] == pytest.approx(info["x_velocity"], abs=1e-5)
+    assert truncated and t == 999
+    assert abs(info["distance"]) < 140 and not spec.success(info)
+    assert spec.success({"distance": 140.5})
+
+
+@pytest.mark.parametrize("name,action", [("lunar_lander", 2), ("half_cheetah", np.full(6, 0.3, np.float32))])
+def test_deterministic_under_seed(name, action):
+    def run(seed):
+        env = tasks.make(name)
+        env.reset(seed=seed)
+        return np.stack([env.step(action)[4]["features"] for _ in range(20)])
+    assert np.array_equal(run(4), run(4))
+    assert not np.array_equal(run(4), run(5))
+
+
+@pytest.mark.parametrize("name", ["lunar_lander", "half_cheetah"])
+def test_env_checkers_pass(name):
+    gym_check_env(tasks.make(name).unwrapped, skip_render_check=True)
+    sb3_check_env(tasks.make(name), warn=False)
