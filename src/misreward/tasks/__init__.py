@@ -12,6 +12,7 @@ from misreward.errors import MisrewardError
 from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, TaskSpec
 from misreward.tasks import reacher
 from misreward.tasks import half_cheetah, lunar_lander
+from misreward.tasks.assistive import feeding, itch_scratching
 
 _REGISTRY: dict[str, TaskSpec] = {}
 _ENTRY_POINTS: dict[str, str] = {}
@@ -44,5 +45,7 @@ def make(name: str, **kwargs) -> gym.Env:
 register(reacher.SPEC, "misreward.tasks.reacher:make_env")
 register(lunar_lander.SPEC, "misreward.tasks.lunar_lander:make_env")
 register(half_cheetah.SPEC, "misreward.tasks.half_cheetah:make_env")
+register(feeding.SPEC, "misreward.tasks.assistive.feeding:make_env")
+register(itch_scratching.SPEC, "misreward.tasks.assistive.itch_scratching:make_env")
 
 __all__ = ["CAUSAL", "DISTRACTOR", "Feature", "TaskSpec", "get", "names", "make", "register"]
