@@ -28,7 +28,7 @@ class Trajectories:
     def __post_init__(self):
         self.features = np.asarray(self.features, dtype=np.float32)
         self.rewards = np.asarray(self.rewards, dtype=np.float32)
-        validate_arrays(self.features, self.rewards)
+        validate_arrays(self.features, self.rewards, min_trajectories=1)
         n, t, d = self.features.shape
         check(len(self.columns) == d, f"{len(self.columns)} feature names for {d} feature columns; give one name per column")
         if not self.tags:
@@ -87,13 +87,13 @@ class Trajectories:
             raise MisrewardError(f"cannot read trajectories from {path}: {e}; delete it to regenerate") from None
 
 
-def validate_arrays(features: np.ndarray, rewards: np.ndarray) -> None:
+def validate_arrays(features: np.ndarray, rewards: np.ndarray, min_trajectories: int = 2) -> None:
     """One-line errors for the usual mistakes with (N, T, D) features and (N, T) rewards."""
     check(features.ndim == 3, f"features must have shape (N, T, D) (trajectories, steps, features); got shape {features.shape}")
     check(rewards.ndim == 2, f"rewards must have shape (N, T) (trajectories, steps); got shape {rewards.shape}")
     check(features.shape[:2] == rewards.shape,
           f"features {features.shape} and rewards {rewards.shape} disagree on (N, T); they must describe the same steps")
-    check(features.shape[0] >= 2 and features.shape[1] >= 1 and features.shape[2] >= 1,
-          f"need at least 2 trajectories of at least 1 step and 1 feature; got shape {features.shape}")
+    check(features.shape[0] >= min_trajectories and features.shape[1] >= 1 and features.shape[2] >= 1,
+          f"need at least {min_trajectories} trajectories of at least 1 step and 1 feature; got shape {features.shape}")
     check(bool(np.isfinite(features).all()), f"features contain NaN or inf ({int((~np.isfinite(features)).sum())} values); clean or drop those trajectories")
     check(bool(np.isfinite(rewards).all()), f"rewards contain NaN or inf ({int((~np.isfinite(rewards)).sum())} values); clean or drop those trajectories")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import tempfile
 from pathlib import Path
 from typing import Sequence
@@ -82,7 +83,7 @@ class RewardModel(nn.Module):
         except FileNotFoundError:
             raise MisrewardError(f"no reward model in {directory}; expected {META_FILE} and {MODEL_FILE} "
                                  f"(written by 'misreward reward train')") from None
-        except (json.JSONDecodeError, KeyError, RuntimeError, EOFError) as e:
+        except (json.JSONDecodeError, KeyError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
             raise MisrewardError(f"corrupt reward model in {directory} ({type(e).__name__}); retrain it") from None
         model.eval()
         return model
