@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "misreward.tasks.commands",
     "misreward.reward.commands",
     "misreward.studies.commands",
+    "misreward.diagnostics.commands",
     "misreward.teachers.commands",
 ]
 

@@ -1,0 +1,207 @@
+"""Diagnose a pipeline run: every diagnostic for every (feature set, seed) row of
+``root/runs/<name>/results.json``, written to ``RUN_DIR/diagnostics/`` (PNGs, diagnostics.json,
+diagnostics.md)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from misreward import tasks
+from misreward.artifacts import read_json, write_json
+from misreward.data.trajectories import Trajectories
+from misreward.diagnostics._util import torch_threads
+from misreward.diagnostics.epic import epic_distance, feature_reward, transitions
+from misreward.diagnostics.kl import symmetric_kl
+from misreward.diagnostics.probes import probe
+from misreward.diagnostics.saliency import SelectColumns, saliency, saliency_figure, saliency_summary
+from misreward.diagnostics.scatter import feature_correlations, scatter_figure
+from misreward.diagnostics.spread import feature_spread, spread_figure
+from misreward.errors import MisrewardError, check
+from misreward.reward.model import RewardModel
+
+log = logging.getLogger("misreward")
+ACTION_FEATURE_NAMES = ("torque", "action", "actions", "act")
+
+
+def action_columns(spec) -> np.ndarray:
+    """Columns of the action in a task's feature vector: ``spec.action_features`` when a task
+    declares it, else blocks named like an action (Reacher: ``torque``)."""
+    names = getattr(spec, "action_features", None) or [f.name for f in spec.features if f.name in ACTION_FEATURE_NAMES]
+    return spec.resolve(list(names)) if names else np.array([], dtype=np.int64)
+
+
+def action_bounds(spec, columns: np.ndarray):
+    """(low, high) over the full feature vector: the env's action limits on the action columns, ±inf
+    elsewhere (the probe then uses the widened training range)."""
+    lo, hi = np.full(spec.dim, -np.inf), np.full(spec.dim, np.inf)
+    try:
+        env = tasks.make(spec.name)
+        space = env.action_space
+        env.close()
+        if len(columns) == int(np.prod(space.shape)):
+            lo[columns], hi[columns] = space.low.reshape(-1), space.high.reshape(-1)
+    except Exception as e:  # noqa: BLE001 - a missing simulator only loosens the probe's box
+        log.debug("no action bounds for %s: %s", spec.name, e)
+    return lo, hi
+
+
+def _load(path: Path, what: str) -> Trajectories:
+    check(Path(path).exists(), f"missing {what} at {path}; rerun the pipeline to rebuild that stage")
+    return Trajectories.load(path)
+
+
+def _save(fig, path: Path) -> str:
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path.name
+
+
+def _subset(traj: Trajectories, n: int, rng) -> Trajectories:
+    return traj if len(traj) <= n else traj.subset(np.sort(rng.choice(len(traj), n, replace=False)))
+
+
+def _guard(fn, what: str):
+    """Run one diagnostic; a data problem (e.g. too few rollouts to split) is recorded, not fatal."""
+    try:
+        return fn()
+    except MisrewardError as e:
+        log.warning("%s skipped: %s", what, e)
+        return {"error": str(e)}
+
+
+def diagnose_row(row: dict, spec, out: Path, prefix: str, seed: int = 0, kl_trajectories: int = 50,
+                 epic_samples: int = 4096, bootstrap: int = 1000, top_features: int = 3) -> dict:
+    with torch_threads(1):
+        return _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap, top_features)
+
+
+def _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap, top_features) -> dict:
+    st = row["stages"]
+    model = RewardModel.load(Path(st["reward"]))
+    cols = spec.resolve(model.feature_names)
+    names, full_names = list(model.feature_names), spec.columns
+    train = _load(Path(st["dataset"]) / "train.npz", "reward-learning data")
+    pref = _load(Path(st["pref_eval"]) / "rollouts.npz", "PREF rollouts")
+    gt = _load(Path(st["gt_eval"]) / "rollouts.npz", "GT rollouts")
+    check(train.features.shape[-1] == spec.dim, f"the dataset has {train.features.shape[-1]} features but task {spec.name} has {spec.dim}")
+    learned = SelectColumns(model, cols, spec.dim)  # the learned reward on the task's full features
+    rng = np.random.default_rng(seed)
+    res: dict = {"feature_set": row["feature_set"], "seed": row["seed"], "features": names,
+                 "true_pref": row.get("true_pref"), "true_gt": row.get("true_gt"), "figures": {}}
+    timings = {}
+
+    t = time.perf_counter()  # saliency: autograd through the model on its own columns
+    for who, traj in (("pref", pref), ("gt", gt)):
+        n = int(traj.lengths[0])
+        g = saliency(model, traj.features[0, :n][:, cols])
+        res["figures"][f"saliency_{who}"] = _save(saliency_figure(
+            g, names, f"{row['feature_set']} seed {row['seed']}: ∂r/∂x along a {who.upper()} rollout"), out / f"{prefix}_saliency_{who}.png")
+    summ = {k: saliency_summary(model, tr.features[:, :, cols], tr.lengths, names) for k, tr in (("train", train), ("pref", pref))}
+    res["saliency"] = {k: {"ranking": s["ranking"], "importance": dict(zip(names, s["importance"].tolist())),
+                           "mean": dict(zip(names, s["mean"].tolist()))} for k, s in summ.items()}
+    timings["saliency"] = time.perf_counter() - t
+
+    t = time.perf_counter()  # spread of every feature (the policy moves all of them) per source
+    table = {"reward learning": feature_spread(train.features, train.lengths),
+             "PREF": feature_spread(pref.features, pref.lengths), "GT": feature_spread(gt.features, gt.lengths)}
+    res["spread"] = {src: {k: dict(zip(full_names, v.tolist())) for k, v in s.items()} for src, s in table.items()}
+    res["figures"]["spread"] = _save(spread_figure(table, full_names, "std", f"{row['feature_set']} seed {row['seed']}: feature std per trajectory"),
+                                     out / f"{prefix}_spread.png")
+    timings["spread"] = time.perf_counter() - t
+
+    t = time.perf_counter()  # scatter of the features the learned reward leans on most (on PREF)
+    import matplotlib.pyplot as plt
+
+    top = summ["pref"]["ranking"][:top_features]
+    fig, axes = plt.subplots(1, len(top), figsize=(4.3 * len(top), 3.4), squeeze=False)
+    corr = feature_correlations(train.features, train.rewards, train.lengths)
+    for ax, name in zip(axes[0], top):
+        scatter_figure(train.features, train.rewards, full_names.index(name), name, train.source, train.lengths, ax=ax, seed=seed)
+    fig.tight_layout()
+    res["figures"]["scatter"] = _save(fig, out / f"{prefix}_scatter.png")
+    res["correlation"] = dict(zip(full_names, corr.tolist()))
+    timings["scatter"] = time.perf_counter() - t
+
+    t = time.perf_counter()  # EPIC to the true reward on both coverage distributions
+    acts = action_columns(spec)
+    ra, rb = feature_reward(spec.true_reward, acts, spec.dim), feature_reward(learned, acts, spec.dim)
+    res["epic"] = {}
+    for who, traj in (("reward_learning", train), ("rl", pref)):
+        res["epic"][who] = _guard(lambda: epic_distance(ra, rb, *transitions(traj.features, traj.lengths, acts),
+                                                        n_samples=epic_samples, bootstrap=bootstrap, seed=seed).to_dict(), f"EPIC on {who}")
+    timings["epic"] = time.perf_counter() - t
+
+    t = time.perf_counter()  # KL between reward-learning and PREF state-action pairs (paper: 50 trajectories each)
+    p, q = _subset(train, kl_trajectories, rng), _subset(pref, kl_trajectories, rng)
+    res["kl"] = _guard(lambda: symmetric_kl(p.features, q.features, p.lengths, q.lengths, seed=seed).to_dict(), "KL")
+    timings["kl"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    res["probe"] = probe(learned, spec.true_reward, train.features, train.lengths, full_names,
+                         bounds=action_bounds(spec, acts), seed=seed)
+    timings["probe"] = time.perf_counter() - t
+    res["timings_s"] = timings
+    return res
+
+
+def diagnose_run(run_dir, out=None, seed: int = 0, kl_trajectories: int = 50, epic_samples: int = 4096,
+                 bootstrap: int = 1000) -> dict:
+    """All diagnostics for a run directory (``root/runs/<name>``); returns what diagnostics.json holds."""
+    run_dir = Path(run_dir)
+    path = run_dir / "results.json"
+    check(path.exists(), f"no results.json in {run_dir}; pass a run directory (root/runs/<name>) written by the pipeline")
+    try:
+        results = read_json(path)
+        rows, task = results["rows"], results["config"]["task"]
+    except (ValueError, KeyError, TypeError) as e:
+        raise MisrewardError(f"cannot read {path} ({type(e).__name__}: {e}); rerun the pipeline") from None
+    check(len(rows) > 0, f"{path} has no rows to diagnose")
+    spec = tasks.get(task)
+    out = Path(out) if out is not None else run_dir / "diagnostics"
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    diagnosed = []
+    for row in rows:
+        prefix = f"{row['feature_set']}_seed{row['seed']}".replace("/", "_").replace("+", "_")
+        log.info("diagnosing %s", prefix)
+        diagnosed.append(diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap))
+    report = {"run": results.get("name", run_dir.name), "task": task, "rows": diagnosed,
+              "seconds": time.perf_counter() - t0}
+    write_json(out / "diagnostics.json", report)
+    (out / "diagnostics.md").write_text(markdown(report))
+    return report
+
+
+def _fmt(d: dict, key: str = "distance") -> str:
+    if not isinstance(d, dict) or "error" in d:
+        return "n/a"
+    if key == "distance":
+        return f"{d['distance']:.3f} [{d['low']:.3f}, {d['high']:.3f}]"
+    return f"{d['symmetric']:.2f} (acc {d['accuracy']:.2f})"
+
+
+def markdown(report: dict) -> str:
+    lines = [f"## Diagnostics: {report['run']} ({report['task']})", "",
+             "EPIC: distance to the true reward, 95% bootstrap interval, on the reward-learning data and on PREF "
+             "rollouts (RL). KL: symmetric KL between reward-learning and PREF state-action pairs (discriminator "
+             "held-out accuracy). Probe: pre-RL exploitability score (learned − true reward gain, in σ).", "",
+             "| features | seed | true PREF | true GT | EPIC reward learning | EPIC RL | sym. KL | probe | verdict |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    f2 = lambda v: "n/a" if v is None else f"{v:.2f}"
+    for r in report["rows"]:
+        lines.append(f"| {r['feature_set']} | {r['seed']} | {f2(r['true_pref'])} | {f2(r['true_gt'])} | "
+                     f"{_fmt(r['epic']['reward_learning'])} | {_fmt(r['epic']['rl'])} | {_fmt(r['kl'], 'kl')} | "
+                     f"{r['probe']['score']:.2f} | {r['probe']['verdict']} |")
+    for r in report["rows"]:
+        fig = r["figures"]
+        lines += ["", f"### {r['feature_set']}, seed {r['seed']}", "",
+                  f"Saliency ranking on PREF rollouts: {', '.join(r['saliency']['pref']['ranking'][:5])}.", "",
+                  f"![saliency PREF]({fig['saliency_pref']}) ![saliency GT]({fig['saliency_gt']})", "",
+                  f"![spread]({fig['spread']})", "", f"![scatter]({fig['scatter']})"]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,68 @@
+"""End to end: a tiny real pipeline run, then ``misreward diagnose`` on it."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from misreward import cli, pipeline
+from misreward.diagnostics import diagnose_run
+from misreward.errors import MisrewardError
+from misreward.policy.algorithms import RLConfig
+from misreward.reward.train import RewardConfig
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("diag")
+    # n_val / n_test 12, not 6: the pipeline needs >= 2 trajectories per ε level (6 levels).
+    cfg = pipeline.preset("quick", size=12, n_val=12, n_test=12, eval_episodes=4, expert=RLConfig("sac", 1500),
+                          rl=RLConfig("sac", 1500), reward=RewardConfig(max_epochs=5))
+    results = pipeline.run(cfg, root, "t")
+    return root / "runs" / "t", results
+
+
+def test_diagnose_a_real_run(tiny_run):
+    run_dir, results = tiny_run
+    report = diagnose_run(run_dir, bootstrap=200)
+    out = run_dir / "diagnostics"
+    on_disk = json.loads((out / "diagnostics.json").read_text())
+    assert [r["feature_set"] for r in on_disk["rows"]] == ["full", "causal"]
+    md = (out / "diagnostics.md").read_text()
+    for r in report["rows"]:
+        for name in r["figures"].values():
+            assert (out / name).stat().st_size > 5000 and f"]({name})" in md
+        for dist in ("reward_learning", "rl"):
+            e = r["epic"][dist]
+            assert 0.0 <= e["low"] <= e["distance"] <= e["high"] <= 1.0
+        assert r["kl"]["n_test"] > 0 and np.isfinite(r["kl"]["symmetric"]) and 0 <= r["kl"]["accuracy"] <= 1
+        assert r["probe"]["verdict"] and np.isfinite(r["probe"]["score"])
+        # the causal reward never sees distractors: zero saliency on them, and they rank last
+        if r["feature_set"] == "causal":
+            assert set(r["saliency"]["pref"]["importance"]) == {"fingertip_minus_target_0", "fingertip_minus_target_1",
+                                                                 "fingertip_minus_target_2", "torque_0", "torque_1"}
+            assert r["probe"]["attribution"]["vel_1"] == 0.0 and r["probe"]["sweep"]["target_0"] == 0.0
+        spread = r["spread"]
+        assert spread["reward learning"]["std"]["target_0"] == 0.0  # the target never moves in an episode
+        assert set(spread) == {"reward learning", "PREF", "GT"}
+        assert r["true_pref"] == pytest.approx(next(x["true_pref"] for x in results["rows"] if x["feature_set"] == r["feature_set"]))
+    # seeded: a second diagnosis reproduces EPIC and KL exactly
+    again = diagnose_run(run_dir, out=run_dir / "again", bootstrap=200)
+    assert again["rows"][0]["epic"] == report["rows"][0]["epic"] and again["rows"][1]["kl"] == report["rows"][1]["kl"]
+
+
+def test_cli_diagnose_and_its_errors(tiny_run, tmp_path, capsys):
+    run_dir, _ = tiny_run
+    assert cli.main(["diagnose", str(run_dir), "--out", str(tmp_path / "d"), "--bootstrap", "50", "--kl-trajectories", "20"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert len(printed["rows"]) == 2 and all(0 <= r["epic_rl"] <= 1 for r in printed["rows"])
+    assert cli.main(["diagnose", str(tmp_path / "nowhere")]) == 2
+    assert "no results.json" in capsys.readouterr().err
+    broken = tmp_path / "broken"
+    shutil.copytree(run_dir, broken, ignore=shutil.ignore_patterns("diagnostics", "again"))
+    rows = json.loads((broken / "results.json").read_text())
+    rows["rows"][0]["stages"]["pref_eval"] = str(tmp_path / "gone")
+    (broken / "results.json").write_text(json.dumps(rows))
+    with pytest.raises(MisrewardError, match="missing PREF rollouts"):
+        diagnose_run(broken)
