@@ -4,8 +4,8 @@ cores). Usage:
     python benchmarks/bench_diagnose.py [RUN_DIR] [--keep DIR]
 
 With RUN_DIR (root/runs/<name>), times that run. Without, builds a *synthetic* size-L run directory
-with the real pipeline's layout: 324 train / 60 val / 60 test Reacher trajectories (random actions,
-ε labels cycled over the paper's 6 levels), 100 "PREF" rollouts of a spinning policy (constant
+with the real pipeline's layout: 324 train / 60 val / 60 test Reacher trajectories (a real size-L
+dataset stage when one exists, else random actions with ε labels cycled over the paper's 6 levels), 100 "PREF" rollouts of a spinning policy (constant
 torque: what a vel_1-confused reward gives) and 100 random "GT" rollouts, and two (128, 64) reward
 models (full and causal features, standardised on the data, untrained weights: diagnosis cost does
 not depend on the weights).
@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from misreward import tasks
-from misreward.artifacts import write_json
+from misreward.artifacts import read_json, write_json
 from misreward.data.rollouts import rollout
 from misreward.data.trajectories import Trajectories
 from misreward.diagnostics import diagnose_run
@@ -33,17 +33,33 @@ from misreward.reward.model import RewardModel
 EPSILONS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 
 
-def synthetic_run(root: Path, n_train: int = 324, n_eval: int = 100) -> Path:
+def find_l_dataset(root: Path = Path("/work/exp/stages/datasets")) -> Path | None:
+    """A finished Reacher dataset stage with 324 training trajectories (size L), if one exists."""
+    for cfg in sorted(root.glob("*/config.json")):
+        try:
+            c = read_json(cfg)["config"]
+            if c["task"] == "reacher" and c["counts"]["train"] == 324 and (cfg.parent / "DONE").exists():
+                return cfg.parent
+        except (OSError, ValueError, KeyError):
+            continue
+    return None
+
+
+def synthetic_run(root: Path, n_train: int = 324, n_eval: int = 100, dataset: Path | None = None) -> Path:
     spec = tasks.get("reacher")
-    ds = root / "stages" / "datasets" / "synthetic"
-    ds.mkdir(parents=True)
-    splits = {"train": n_train, "val": 60, "test": 60}
-    for k, (split, n) in enumerate(splits.items()):
-        t = rollout("reacher", None, n, 1.0, seed=k + 1)
-        t.source = np.array([EPSILONS[i % len(EPSILONS)] for i in range(n)])
-        t.save(ds / f"{split}.npz")
-        if split == "train":
-            train = t
+    if dataset is not None:  # real reward-learning data; only rewards and rollouts are synthetic
+        ds = dataset
+        train = Trajectories.load(ds / "train.npz")
+    else:
+        ds = root / "stages" / "datasets" / "synthetic"
+        ds.mkdir(parents=True)
+        splits = {"train": n_train, "val": 60, "test": 60}
+        for k, (split, n) in enumerate(splits.items()):
+            t = rollout("reacher", None, n, 1.0, seed=k + 1)
+            t.source = np.array([EPSILONS[i % len(EPSILONS)] for i in range(n)])
+            t.save(ds / f"{split}.npz")
+            if split == "train":
+                train = t
     spin = lambda obs: np.tile(np.array([1.0, 1.0], np.float32), (len(obs), 1))
     evals = {}
     for name, policy in (("pref", spin), ("gt", None)):
@@ -71,6 +87,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", nargs="?", type=Path)
     ap.add_argument("--keep", type=Path, help="build the synthetic run here (kept) instead of a temp dir")
+    ap.add_argument("--dataset", type=Path, help="a size-L dataset stage to use as the reward-learning data "
+                    "(default: the first under /work/exp/stages/datasets, else random-action rollouts)")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.1f}, torch {torch.__version__} ({torch.get_num_threads()} threads), "
@@ -79,8 +97,11 @@ def main() -> None:
         run_dir = args.run_dir
         if run_dir is None:
             t = time.perf_counter()
-            run_dir = synthetic_run(args.keep or Path(tmp))
-            print(f"built synthetic size-L run (324 train trajectories, 100 PREF + 100 GT rollouts) in {time.perf_counter() - t:.1f} s: {run_dir}")
+            dataset = args.dataset or find_l_dataset()
+            run_dir = synthetic_run(args.keep or Path(tmp), dataset=dataset)
+            data = f"real dataset {dataset}" if dataset else "random-action rollouts"
+            print(f"built synthetic size-L run (324 train trajectories: {data}; 100 PREF + 100 GT rollouts) "
+                  f"in {time.perf_counter() - t:.1f} s: {run_dir}")
         t = time.perf_counter()
         report = diagnose_run(run_dir)
         total = time.perf_counter() - t

@@ -66,3 +66,10 @@ def test_cli_diagnose_and_its_errors(tiny_run, tmp_path, capsys):
     (broken / "results.json").write_text(json.dumps(rows))
     with pytest.raises(MisrewardError, match="missing PREF rollouts"):
         diagnose_run(broken)
+    del rows["rows"][1]["stages"]["reward"]
+    (broken / "results.json").write_text(json.dumps(rows))
+    with pytest.raises(MisrewardError, match="row 1 .* lacks stages.reward"):
+        diagnose_run(broken)
+    (broken / "results.json").write_text("{not json")
+    with pytest.raises(MisrewardError, match="cannot read"):
+        diagnose_run(broken)

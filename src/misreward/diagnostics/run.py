@@ -162,6 +162,10 @@ def diagnose_run(run_dir, out=None, seed: int = 0, kl_trajectories: int = 50, ep
     except (ValueError, KeyError, TypeError) as e:
         raise MisrewardError(f"cannot read {path} ({type(e).__name__}: {e}); rerun the pipeline") from None
     check(len(rows) > 0, f"{path} has no rows to diagnose")
+    for i, row in enumerate(rows):
+        missing = [k for k in ("feature_set", "seed", "stages") if k not in row]
+        missing += [f"stages.{k}" for k in ("dataset", "reward", "pref_eval", "gt_eval") if k not in row.get("stages", {})]
+        check(not missing, f"row {i} of {path} lacks {', '.join(missing)}; rerun the pipeline to rewrite it")
     spec = tasks.get(task)
     out = Path(out) if out is not None else run_dir / "diagnostics"
     out.mkdir(parents=True, exist_ok=True)
