@@ -11,6 +11,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from misreward import tasks
 from misreward.errors import MisrewardError
 from misreward.tasks.assistive.itch_scratching import is_scratch
+from misreward.tasks.assistive.scripted import Feeder, Scratcher
 
 
 def test_feeding_layout():
@@ -47,13 +48,8 @@ def _check_rewards(name, policy, seed=0):
     return infos
 
 
-def feeder(u, t):
-    goal = u.mouth + (np.array([-0.08, 0, -0.01]) if t < 30 else np.array([0, 0, -0.01]))
-    return u.action_towards(u.ik("tool_spoon", goal, z_axis=[0, 0, 1], iters=30, q0=u.data.ctrl.copy()))
-
-
 def test_feeding_true_reward_exact_and_scripted_feeder_succeeds():
-    infos = _check_rewards("feeding", feeder, seed=1)
+    infos = _check_rewards("feeding", Feeder(), seed=1)
     f = np.stack([i["features"] for i in infos])
     assert f[:, 32].sum() == infos[-1]["foods_eaten"] >= 6 and tasks.get("feeding").success(infos[-1])
     assert infos[-1]["foods_spilled"] == f[:, 33].sum()
@@ -135,18 +131,8 @@ def test_scratch_counts_only_when_all_three_conditions_hold():
     assert touch(0.0, 0.001)[0] == 1 and env.scratches == 3
 
 
-def scratcher(u, t):
-    p0, p1, _ = u.limb_axis(u.limb)
-    axis = (p1 - p0) / np.linalg.norm(p1 - p0)
-    n = u.target - (p0 + ((u.target - p0) @ axis) * axis)
-    n /= np.linalg.norm(n)
-    v = np.cross(n, axis)
-    goal = u.target + n * 0.06 if t < 25 else u.target + 0.012 * (np.cos(1.3 * t) * axis + np.sin(1.3 * t) * v) + n * 0.009
-    return u.action_towards(u.ik("tool_tip", goal, x_axis=-n, iters=30, q0=u.data.ctrl.copy()))
-
-
 def test_itch_true_reward_exact_and_scripted_scratcher_succeeds():
-    infos = _check_rewards("itch_scratching", scratcher, seed=0)
+    infos = _check_rewards("itch_scratching", Scratcher(), seed=0)
     assert infos[-1]["scratches"] >= 25 and tasks.get("itch_scratching").success(infos[-1])
     f = np.stack([i["features"] for i in infos])
     assert f[:, 42].sum() == infos[-1]["scratches"]
@@ -193,3 +179,10 @@ def test_renders_rgb_frames_offscreen(name):
     skin = (np.abs(frame.astype(int) - [222, 184, 153]).sum(-1) < 90).sum()
     assert skin > 500  # the human is in view
     env.close()
+
+
+def test_scripted_experts_reach_the_success_thresholds():
+    from misreward.tasks.assistive import scripted
+    assert scripted.evaluate("feeding", 4, seed=10)["success"] == 1.0
+    itch = scripted.evaluate("itch_scratching", 6, seed=10)
+    assert itch["success"] >= 0.8 and itch["mean_return"] > 50

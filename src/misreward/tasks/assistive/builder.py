@@ -40,11 +40,11 @@ JACO = ArmGeometry(column=0.25, upper=0.41, fore=0.32, wrist=0.09, radius=0.038,
 PITCH_RANGE, ROLL_RANGE = 2.6, 3.1  # joint limits (rad); yaw uses ROLL_RANGE
 
 
-def arm_xml(g: ArmGeometry, tool: str) -> str:
+def arm_xml(g: ArmGeometry, tool: str, damping: float = 40.0) -> str:
     """Nested arm bodies ending in the tool's bodies; every body compensates its own gravity."""
     r, c = g.radius, col(ROBOT)
     geom = f'{c} rgba="{g.rgba}"'
-    joint = 'type="hinge" limited="true" damping="40" armature="0.1"'
+    joint = f'type="hinge" limited="true" damping="{damping}" armature="0.1"'
 
     def j(i, axis, rng):
         return f'<joint name="robot_j{i}" axis="{axis}" range="{-rng} {rng}" {joint}/>'

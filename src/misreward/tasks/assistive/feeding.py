@@ -105,6 +105,7 @@ class FeedingEnv(AssistiveEnv):
         self.food_geom = np.array([m.geom(f"food_{i}").id for i in range(N_FOOD)])
         self.food_qadr = np.array([m.jnt_qposadr[m.body_jntadr[bid]] for bid in self.food_body])
         self.food_dadr = np.array([m.jnt_dofadr[m.body_jntadr[bid]] for bid in self.food_body])
+        self.food_qidx = self.food_qadr[:, None] + np.arange(3)  # one fancy index for all positions
         self.geom_food = {int(g): i for i, g in enumerate(self.food_geom)}
         self._food_contype = m.geom_contype[self.food_geom].copy()
         self._food_conaff = m.geom_conaffinity[self.food_geom].copy()
@@ -116,7 +117,7 @@ class FeedingEnv(AssistiveEnv):
 
     # -- state -------------------------------------------------------------------------------
     def food_pos(self) -> np.ndarray:
-        return np.stack([self.data.qpos[a:a + 3] for a in self.food_qadr])
+        return self.data.qpos[self.food_qidx]
 
     def place_food(self, i: int, pos, vel=(0.0, 0.0, 0.0)) -> None:
         """Put food sphere ``i`` at ``pos`` (alive and active); for hand-made states and tests."""
@@ -202,8 +203,9 @@ class FeedingEnv(AssistiveEnv):
         for _ in range(self.n_substeps):
             mujoco.mj_step(m, d)
             if self.alive.any():
-                near = self.alive & (np.linalg.norm(self.food_pos() - self.mouth, axis=1) < MOUTH_RADIUS)
-                for i in np.flatnonzero(near):
+                gap = self.food_pos() - self.mouth
+                near = self.alive & (np.einsum("ij,ij->i", gap, gap) < MOUTH_RADIUS**2)
+                for i in np.flatnonzero(near) if near.any() else ():
                     mouth_vel += float(np.linalg.norm(d.qvel[self.food_dadr[i]:self.food_dadr[i] + 3]))
                     in_mouth += 1
                     self.remove_food(i)

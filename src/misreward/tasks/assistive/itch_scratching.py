@@ -35,9 +35,10 @@ SCRATCH_REWARD = 5.0
 SUCCESS_SCRATCHES = 25
 HUMAN_POS, HUMAN_YAW = (0.2, 0.55, -0.3), 0.0  # seated beside the robot, its right arm nearest
 SIDE_ANGLE = np.deg2rad(45.0)
-# tip about 0.15 above-beside the forearm, tool pointing down towards it
-NOMINAL_Q = np.array([0.75, -0.55, 0.0, 1.4, 0.0, 0.35, 0.0])
+# tip at ~(0.3, 0.1, 0.15), on the robot side of the human arm, tool pointing down towards it
+NOMINAL_Q = np.array([-0.15, -1.19, -0.26, 2.2, 0.9, 1.16, -0.5])
 ARM_NOISE = 0.05
+KP, DAMPING = 400.0, 20.0  # near-critically damped servos: the tip follows a 0.5 rad/step scratch circle
 
 FEATURES = (
     Feature("tool_pos", 3, CAUSAL),
@@ -76,9 +77,9 @@ def true_reward(features: np.ndarray) -> np.ndarray:
 
 
 def scene() -> str:
-    body = b.arm_xml(b.JACO, b.scratcher_xml()) + b.human_xml(HUMAN_POS, HUMAN_YAW)
+    body = b.arm_xml(b.JACO, b.scratcher_xml(), damping=DAMPING) + b.human_xml(HUMAN_POS, HUMAN_YAW)
     target = '<site name="target" pos="0 0 -2" size="0.008" rgba="0.1 0.9 0.2 1"/>'
-    return b.scene_xml("itch_scratching", body, b.actuators_xml(), TIMESTEP, target)
+    return b.scene_xml("itch_scratching", body, b.actuators_xml(KP), TIMESTEP, target)
 
 
 class ItchScratchingEnv(AssistiveEnv):
@@ -133,11 +134,11 @@ class ItchScratchingEnv(AssistiveEnv):
         self.limb = limb
         self.scratches, self.prev_scratch_pos = 0, None
         self._prev_tip, self._prev_force = self.tip_pos(), 0.0
-        tool_force, _, _, _ = self._forces()
+        tool_force, _, _, _ = self.forces()
         self._prev_force = tool_force
         return self._features(np.zeros(7), tool_force, 0.0, False)[:OBS_DIM].astype(np.float32), {}
 
-    def _forces(self):
+    def forces(self):
         """(tool force on the human, arm force on the human, tip force at the target, the tip's
         contact point nearest the target within the radius or None)."""
         tool = robot = at_target = 0.0
@@ -170,7 +171,7 @@ class ItchScratchingEnv(AssistiveEnv):
         self._prev_tip = self.tip_pos()
         mujoco.mj_step(m, d, nstep=self.n_substeps)
         mujoco.mj_forward(m, d)
-        tool_force, robot_force, at_target, contact = self._forces()
+        tool_force, robot_force, at_target, contact = self.forces()
         scratched = is_scratch(contact, at_target, self.prev_scratch_pos, self.target)
         if scratched:
             self.prev_scratch_pos = contact.copy()
