@@ -7,6 +7,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from misreward import tasks
+from misreward.errors import MisrewardError
 from misreward.tasks.lunar_lander import shaping
 
 
@@ -87,3 +88,15 @@ def test_deterministic_under_seed(name, action):
 def test_env_checkers_pass(name):
     gym_check_env(tasks.make(name).unwrapped, skip_render_check=True)
     sb3_check_env(tasks.make(name), warn=False)
+
+
+def test_bad_actions_fail_with_one_line():
+    env = tasks.make("lunar_lander")
+    env.reset(seed=0)
+    for bad in (4, 1.5, [0, 1]):
+        with pytest.raises(MisrewardError, match="action must be one integer in 0..3"):
+            env.step(bad)
+    env = tasks.make("half_cheetah")
+    env.reset(seed=0)
+    with pytest.raises(MisrewardError, match="action must be 6 finite numbers"):
+        env.step(np.zeros(5))

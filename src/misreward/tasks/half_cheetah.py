@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
+from misreward.errors import MisrewardError
 from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, TaskSpec
 
 SUCCESS_DISTANCE = 140.0
@@ -42,7 +43,9 @@ class HalfCheetahFeatures(gym.Wrapper):
         return obs, info
 
     def step(self, action):
-        action = np.asarray(action, dtype=np.float64).reshape(6)
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (6,) or not np.isfinite(action).all():
+            raise MisrewardError(f"half_cheetah action must be 6 finite numbers, got shape {action.shape}")
         obs, reward, terminated, truncated, info = self.env.step(action)
         features = np.concatenate([obs, [info["x_velocity"]], action]).astype(np.float32)
         distance = float(info["x_position"] - self._x0)

@@ -61,7 +61,10 @@ class LunarLanderFeatures(gym.Wrapper):
     def step(self, action):
         env = self.env.unwrapped
         prev = env.prev_shaping  # set by reset(), which takes one no-op step
-        a = int(np.asarray(action).reshape(()))
+        a = np.asarray(action)
+        if a.size != 1 or not np.isfinite(a).all() or int(a.reshape(())) != a.reshape(()) or not 0 <= a.reshape(()) <= 3:
+            raise MisrewardError(f"lunar_lander action must be one integer in 0..3, got {action!r}")
+        a = int(a.reshape(()))
         obs, reward, terminated, truncated, info = self.env.step(a)
         at_rest = not env.lander.awake
         crashed = bool(env.game_over or abs(obs[0]) >= 1.0)

@@ -170,7 +170,6 @@ class FeedingEnv(AssistiveEnv):
         self.mouth = self.mouth_pos()
         self.eaten = self.spilled = 0
         self._prev_spoon = self.spoon_pos()
-        self._prev_features = None
         return self._features_obs(np.zeros(7), 0, 0, 0, 0.0, *self._forces())[1], {}
 
     def _forces(self) -> tuple[float, float]:
