@@ -24,14 +24,11 @@ from misreward.errors import MisrewardError, check
 from misreward.reward.model import RewardModel
 
 log = logging.getLogger("misreward")
-ACTION_FEATURE_NAMES = ("torque", "action", "actions", "act")
 
 
 def action_columns(spec) -> np.ndarray:
-    """Columns of the action in a task's feature vector: ``spec.action_features`` when a task
-    declares it, else blocks named like an action (Reacher: ``torque``)."""
-    names = getattr(spec, "action_features", None) or [f.name for f in spec.features if f.name in ACTION_FEATURE_NAMES]
-    return spec.resolve(list(names)) if names else np.array([], dtype=np.int64)
+    """Columns of the action in a task's feature vector (Reacher: ``torque``)."""
+    return spec.resolve(list(spec.action_features))
 
 
 def action_bounds(spec, columns: np.ndarray):

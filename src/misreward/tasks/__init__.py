@@ -15,7 +15,6 @@ from misreward.tasks import half_cheetah, lunar_lander
 from misreward.tasks.assistive import feeding, itch_scratching
 
 _REGISTRY: dict[str, TaskSpec] = {}
-_ENTRY_POINTS: dict[str, str] = {}
 
 
 def register(spec: TaskSpec, entry_point: str) -> None:

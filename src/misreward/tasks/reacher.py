@@ -59,4 +59,5 @@ SPEC = TaskSpec(
     description="2-link arm reaching a random target; true reward -|fingertip-target| - |a|^2; "
     "success: final distance < 0.05.",
     expert_defaults={"algo": "sac", "steps": 120_000},
+    action_features=("torque",),
 )

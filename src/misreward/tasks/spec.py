@@ -44,6 +44,7 @@ class TaskSpec:
     description: str = ""
     named_sets: dict[str, tuple[str, ...]] = field(default_factory=dict)  # extra named sets
     expert_defaults: dict = field(default_factory=dict)  # RL settings that train a good expert
+    action_features: tuple[str, ...] = ("action",)  # the blocks that hold the step's action
 
     # -- columns -------------------------------------------------------------------------------
     @property
