@@ -6,8 +6,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-import torch
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
@@ -17,6 +15,7 @@ from misreward import tasks
 from misreward.errors import MisrewardError
 from misreward.policy.wrappers import LearnedRewardVecEnv, RewardFn
 from misreward.progress import Progress
+from misreward.threads import torch_threads
 
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
 # 4 envs and one gradient step per vector step: ~3.5x the env throughput of SAC's defaults on 2
@@ -70,14 +69,12 @@ def train_policy(task: str, config: RLConfig, seed: int, out_dir: Path, reward_f
     """Train a policy with SB3 and save it to ``out_dir/policy.zip``; TensorBoard logs go to
     ``out_dir/tb`` (``rollout/ep_rew_mean`` there is the environment's true return)."""
     config = config.resolved()
-    # SB3's small networks gain little from intra-op threads, and several RL processes sharing a
-    # few cores slow each other down badly when each spins up its own thread pool.
-    torch.set_num_threads(1)
     venv = make_env(task, config.n_envs, seed, reward_fn, columns)
     algo = ALGORITHMS[config.algo]
     model = algo("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(Path(out_dir) / "tb"), **config.kwargs)
     start = time.time()
-    model.learn(total_timesteps=config.steps, callback=_ProgressCallback(config.steps, desc))
+    with torch_threads():
+        model.learn(total_timesteps=config.steps, callback=_ProgressCallback(config.steps, desc))
     seconds = time.time() - start
     model.save(Path(out_dir) / "policy.zip")
     venv.close()

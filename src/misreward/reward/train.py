@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from misreward.errors import check
 from misreward.progress import Progress
 from misreward.reward.model import RewardModel
+from misreward.threads import torch_threads
 
 
 @dataclass
@@ -87,6 +88,11 @@ def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[s
                  config: RewardConfig = RewardConfig(), seed: int = 0) -> tuple[RewardModel, dict]:
     """Fit a reward model by Bradley-Terry with Adam + weight decay and early stopping on the
     validation loss; returns the best-validation model and its metrics."""
+    with torch_threads():
+        return _train_reward(train, val, feature_names, config, seed)
+
+
+def _train_reward(train, val, feature_names, config, seed):
     check(train.features.shape[2] == len(feature_names), f"{len(feature_names)} feature names for {train.features.shape[2]} feature columns")
     check(val.features.shape[2] == train.features.shape[2], "validation and training features have different widths")
     torch.manual_seed(seed)
