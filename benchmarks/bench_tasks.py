@@ -10,26 +10,14 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
+from common import machine
 from misreward import tasks
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return (f"{cpu}, {os.cpu_count()} cores visible, Python {platform.python_version()}, "
-            f"MuJoCo {mujoco.__version__}, Gymnasium {gym.__version__}")
 
 
 def bench(name: str, steps: int, seed: int = 0) -> dict:
@@ -58,7 +46,7 @@ def main() -> None:
     p.add_argument("--tasks", default=",".join(tasks.names()))
     p.add_argument("--scripted", type=int, default=0, metavar="EPISODES")
     args = p.parse_args()
-    print(f"machine: {machine()}")
+    print(f"machine: {machine()}, MuJoCo {mujoco.__version__}, Gymnasium {gym.__version__}")
     print(f"{'task':16s} {'steps/s':>9s} {'reset ms':>9s}  (random actions, {args.steps} steps, one process)")
     for name in args.tasks.split(","):
         r = bench(name.strip(), args.steps)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from contextlib import contextmanager
 
 import numpy as np
 
@@ -69,18 +68,3 @@ def ranks(x: np.ndarray) -> np.ndarray:
 
 def spearman(a, b) -> float:
     return pearson(ranks(a), ranks(b))
-
-
-@contextmanager
-def torch_threads(n: int = 1):
-    """Run torch with ``n`` intra-op threads, restoring the setting after. The diagnostics' networks
-    are small: on a busy 2-core machine (RL in the background) torch's default thread pool spins and
-    made one discriminator fit vary from 1 s to 30 s; one thread is fast and steady."""
-    import torch
-
-    old = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)

@@ -19,7 +19,8 @@ from typing import Sequence
 
 import numpy as np
 
-from misreward.diagnostics._util import as_finite, torch_threads, valid_steps
+from misreward.diagnostics._util import as_finite, valid_steps
+from misreward.threads import torch_threads
 from misreward.errors import check
 
 

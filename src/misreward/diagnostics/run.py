@@ -13,7 +13,7 @@ import numpy as np
 from misreward import tasks
 from misreward.artifacts import read_json, write_json
 from misreward.data.trajectories import Trajectories
-from misreward.diagnostics._util import torch_threads
+from misreward.threads import torch_threads
 from misreward.diagnostics.epic import epic_distance, feature_reward, transitions
 from misreward.diagnostics.kl import symmetric_kl
 from misreward.diagnostics.probes import probe
