@@ -1,4 +1,5 @@
-"""``misreward demo`` and ``misreward run``: the Table-1 pipeline with presets and overrides."""
+"""``misreward demo`` and ``misreward run``: the Table-1 pipeline with presets and overrides;
+``misreward study``: one of the paper's studies (or a JSON study file) as a sweep of cells."""
 
 from __future__ import annotations
 
@@ -74,6 +75,54 @@ def add_run_options(p, preset: str) -> None:
     p.set_defaults(func=_run)
 
 
+def parse_factor(text: str) -> tuple[str, list]:
+    """``size=S,M`` -> ("size", ["S", "M"]); integers stay integers (``distractors_kept=0,8``)."""
+    name, sep, values = text.partition("=")
+    if not sep or not name.strip() or not values.strip():
+        raise MisrewardError(f"--factor must look like NAME=V1,V2 (e.g. size=S,M); got {text!r}")
+    parsed = [int(v) if v.strip().lstrip("-").isdigit() else v.strip() for v in values.split(",")]
+    return name.strip(), parsed
+
+
+def _study(args) -> int:
+    from misreward.studies.definitions import STUDIES
+    from misreward.studies.runner import run_study
+
+    if args.name == "list":
+        for name, study in STUDIES.items():
+            print(f"{name:12s} {study.description}")
+        return 0
+    overrides = dict(parse_factor(f) for f in args.factor or [])
+    if args.seeds is not None and args.seeds < 1:
+        raise MisrewardError(f"--seeds must be >= 1; got {args.seeds}")
+    result = run_study(args.name, args.out, preset=args.preset, task=args.task, seeds=args.seeds, overrides=overrides,
+                       workers=args.workers, address=args.address, cpus_per_cell=args.cpus_per_cell,
+                       diagnostics=not args.no_diagnostics)
+    print(f"{result.study}: {len(result.cells)} cells, {len(result.skipped)} finished before, "
+          f"{len(result.finished)} run now, {len(result.failed)} failed; results in {Path(args.out) / 'results' / result.study}")
+    for key, error in result.failed.items():
+        print(f"  failed: {key}: {error}")
+    return 0 if result.ok else 1
+
+
+def add_study_command(sub) -> None:
+    p = sub.add_parser("study", help="one of the paper's studies (table1, distractors, capacity, noise, partial, "
+                                     "complex) or a JSON study file, as cells on Ray; 'list' lists them")
+    p.add_argument("name", help="a study name, 'list', or a JSON study file")
+    p.add_argument("--task", help="the task (default: the study's; table1: reacher, feeding and itch_scratching)")
+    p.add_argument("--seeds", type=int, help="number of seeds (0..K-1; default: the preset's)")
+    p.add_argument("--preset", default="quick", choices=sorted(pipeline.PRESETS))
+    p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages cached in OUT/stages, rows in OUT/results)")
+    p.add_argument("--address", help="Ray cluster address to join (default: start a local one)")
+    p.add_argument("--cpus-per-cell", type=float, default=1, help="CPUs Ray reserves per cell")
+    p.add_argument("--workers", type=int, help="max cells in flight; 0 runs the cells in this process without Ray")
+    p.add_argument("--factor", action="append", metavar="NAME=V1,V2",
+                   help="replace a factor's values wherever the study crosses it (repeatable), e.g. size=S,M")
+    p.add_argument("--no-diagnostics", action="store_true", help="skip EPIC / KL / saliency per cell")
+    p.set_defaults(func=_study)
+
+
 def add_commands(sub) -> None:
     add_run_options(sub.add_parser("demo", help="the Reacher study at a small budget (~15 min on 2 cores), with a report"), "quick")
     add_run_options(sub.add_parser("run", help="the Table-1 pipeline (PREF vs GT) for a task, with presets"), "paper")
+    add_study_command(sub)

@@ -1,0 +1,262 @@
+"""The paper's studies as declarative configs.
+
+A study is a list of *blocks*; a block crosses the values of a few *factors* (e.g. ``feature_set``
+× ``size``). Every combination × every seed is a *cell*: one ``PipelineConfig`` with one feature set
+and one seed, run by the existing pipeline stages (so experts, datasets, GT policies and rewards are
+cached under ``<out>/stages`` and shared by cells and studies).
+
+Factors (``FACTORS``) and what they change in the preset's ``PipelineConfig``:
+
+- ``task``, ``size``, ``teacher``: the fields of the same name.
+- ``feature_set``: the one feature set of the cell (``full``, ``causal``, ``partial``, ``causal+vel_0``...).
+- ``distractors_kept``: k -> feature set ``causal`` plus the task's first k distractor columns.
+- ``hidden``: reward-model hidden sizes, ``"128x64"`` or ``"linear"``.
+- ``lr``, ``weight_decay``: reward-model optimiser; ``rl_steps``, ``expert_steps``: RL budgets.
+
+A user-defined study is a JSON file (``load_study_file``)::
+
+    {"name": "mine", "task": "reacher", "seeds": 2,
+     "base": {"size": 12, "expert": {"algo": "sac", "steps": 1500}},
+     "factors": {"feature_set": ["full", "causal"], "teacher": ["oracle", "stochastic:beta=1"]}}
+
+(``"blocks": [{...factors...}, ...]`` instead of ``"factors"`` gives several crossings.)
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import re
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+from misreward import pipeline, tasks
+from misreward.artifacts import config_hash, to_jsonable
+from misreward.errors import MisrewardError, check
+from misreward.pipeline import PipelineConfig
+from misreward.policy.algorithms import RLConfig
+from misreward.reward.train import RewardConfig
+
+
+# -- factors -----------------------------------------------------------------------------------
+def hidden_label(hidden) -> str:
+    return "x".join(str(h) for h in hidden) if hidden else "linear"
+
+
+def parse_hidden_label(value) -> tuple[int, ...]:
+    if isinstance(value, (list, tuple)):
+        return tuple(int(v) for v in value)
+    text = str(value).strip().lower()
+    if text in ("linear", "", "none"):
+        return ()
+    try:
+        sizes = tuple(int(v) for v in re.split(r"[x,]", text))
+    except ValueError:
+        raise MisrewardError(f"hidden sizes must look like 128x64 or 'linear'; got {value!r}") from None
+    check(all(s > 0 for s in sizes), f"hidden sizes must be positive; got {value!r}")
+    return sizes
+
+
+def distractor_selection(task: str, k: int) -> str:
+    """``causal`` plus the first ``k`` distractor columns of the task (in feature-vector order)."""
+    spec = tasks.get(task)
+    distractors = [c for c, tag in zip(spec.columns, spec.column_tags) if tag == tasks.DISTRACTOR]
+    check(0 <= int(k) <= len(distractors), f"distractors_kept={k} but task {task} has {len(distractors)} distractor columns")
+    return "+".join(["causal", *distractors[: int(k)]])
+
+
+def _rl(cfg: PipelineConfig, key: str, steps) -> PipelineConfig:
+    rl = getattr(cfg, key)
+    return replace(cfg, **{key: replace(rl, steps=int(steps))})
+
+
+FACTORS = {
+    "task": lambda cfg, v: replace(cfg, task=str(v)),
+    "size": lambda cfg, v: replace(cfg, size=v),
+    "teacher": lambda cfg, v: replace(cfg, teacher=str(v)),
+    "feature_set": lambda cfg, v: replace(cfg, feature_sets=(str(v),)),
+    "distractors_kept": lambda cfg, v: replace(cfg, feature_sets=(distractor_selection(cfg.task, v),)),
+    "hidden": lambda cfg, v: replace(cfg, reward=replace(cfg.reward, hidden=parse_hidden_label(v))),
+    "lr": lambda cfg, v: replace(cfg, reward=replace(cfg.reward, lr=float(v))),
+    "weight_decay": lambda cfg, v: replace(cfg, reward=replace(cfg.reward, weight_decay=float(v))),
+    "rl_steps": lambda cfg, v: _rl(cfg, "rl", v),
+    "expert_steps": lambda cfg, v: _rl(cfg, "expert", v),
+}
+# Applied first, so that e.g. distractors_kept sees the cell's task.
+_ORDER = ["task"] + [f for f in FACTORS if f != "task"]
+
+
+# -- studies and cells -------------------------------------------------------------------------
+@dataclass
+class Block:
+    factors: dict[str, list]  # factor -> values; the block is their cross product
+    label: str = ""  # e.g. "bars" / "sensitivity": which part of the study's figure
+
+
+@dataclass
+class Study:
+    name: str
+    description: str
+    blocks: list[Block]
+    task: str | None = "reacher"  # the default task (None: the blocks name the tasks)
+    figure: str = "bars"  # bars | sensitivity | noise | capacity | table1
+    base: dict = field(default_factory=dict)  # PipelineConfig overrides on top of the preset
+
+
+@dataclass
+class Cell:
+    study: str
+    block: str
+    factors: dict  # factor -> value (JSON scalars)
+    seed: int
+    cfg: PipelineConfig
+
+    @property
+    def group(self) -> str:
+        return " · ".join(f"{v}" for v in self.factors.values()) or "all"
+
+    @property
+    def key(self) -> str:
+        slug = re.sub(r"[^A-Za-z0-9.=_-]+", "_", "_".join(f"{k}={v}" for k, v in self.factors.items()))[:80]
+        return f"{slug or 'cell'}-seed{self.seed}-{config_hash(self.cfg)[:8]}"
+
+    def to_dict(self) -> dict:
+        return {"study": self.study, "block": self.block, "factors": self.factors, "seed": self.seed,
+                "cfg": to_jsonable(self.cfg)}
+
+    @staticmethod
+    def from_dict(d: dict) -> "Cell":
+        return Cell(d["study"], d["block"], dict(d["factors"]), int(d["seed"]), PipelineConfig.from_dict(d["cfg"]))
+
+
+PAPER_TASKS = ["reacher", "feeding", "itch_scratching"]
+NOISE_TEACHERS = ["oracle", "stochastic:beta=1", "myopic:gamma=0.99", "skip:quantile=0.25", "mistakes:eps=0.1"]
+CAPACITIES = ["linear", "64", "128x64", "256x256", "256x256x256", "256x256x256x256"]
+
+STUDIES: dict[str, Study] = {s.name: s for s in [
+    Study("table1", "PREF vs GT per task and dataset size S/M/L, all features (Tables 1 and 3).",
+          [Block({"task": PAPER_TASKS, "size": ["S", "M", "L"], "feature_set": ["full"]})], task=None, figure="table1"),
+    Study("distractors", "With vs without distractor features at M and L, and the sensitivity of Reacher to the "
+          "number of distractor columns kept at M (Fig. 3).",
+          [Block({"size": ["M", "L"], "feature_set": ["full", "causal"]}, "bars"),
+           Block({"size": ["M"], "distractors_kept": list(range(9))}, "sensitivity")], figure="sensitivity"),
+    Study("capacity", "Reward-model capacity from linear to 256x256x256x256 at sizes S and L (Appendix: model capacity).",
+          [Block({"size": ["S", "L"], "hidden": CAPACITIES, "feature_set": ["full"]})], figure="capacity"),
+    Study("noise", "Oracle, stochastic, myopic, skip and mistakes teachers, with (full) and without (causal) "
+          "distractors (Fig. 5).",
+          [Block({"feature_set": ["full", "causal"], "teacher": NOISE_TEACHERS})], figure="noise"),
+    Study("partial", "Feeding with all causal features vs the food features hidden (Fig. 6).",
+          [Block({"feature_set": ["causal", "partial"]})], task="feeding"),
+    Study("complex", "Itch Scratching without and with the 'scratched' indicator (Fig. 7).",
+          [Block({"feature_set": ["causal", "causal_scratched"]})], task="itch_scratching"),
+]}
+
+
+def study_names() -> list[str]:
+    return list(STUDIES)
+
+
+def get_study(name: str) -> Study:
+    """A built-in study by name, or a user-defined study from a JSON file path."""
+    if name in STUDIES:
+        return STUDIES[name]
+    if name.endswith(".json") or Path(name).is_file():
+        return load_study_file(name)
+    raise MisrewardError(f"unknown study {name!r}; use one of {', '.join(STUDIES)} or a JSON study file")
+
+
+_FILE_KEYS = {"name", "description", "task", "seeds", "preset", "base", "factors", "blocks", "figure"}
+
+
+def load_study_file(path) -> Study:
+    path = Path(path)
+    check(path.is_file(), f"study file {path} does not exist")
+    try:
+        data = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise MisrewardError(f"study file {path} is not valid JSON: {e}") from None
+    check(isinstance(data, dict), f"study file {path} must hold a JSON object")
+    unknown = set(data) - _FILE_KEYS
+    check(not unknown, f"study file {path}: unknown keys {', '.join(sorted(unknown))}; allowed: {', '.join(sorted(_FILE_KEYS))}")
+    check(("factors" in data) != ("blocks" in data), f"study file {path} needs exactly one of 'factors' or 'blocks'")
+    raw_blocks = [data["factors"]] if "factors" in data else data["blocks"]
+    check(isinstance(raw_blocks, list) and raw_blocks, f"study file {path}: 'blocks' must be a non-empty list")
+    blocks = []
+    for i, b in enumerate(raw_blocks):
+        check(isinstance(b, dict) and b, f"study file {path}: block {i} must be a non-empty object of factor -> values")
+        blocks.append(Block({k: v for k, v in b.items()}, f"block{i}"))
+    base = data.get("base", {})
+    check(isinstance(base, dict), f"study file {path}: 'base' must be an object of PipelineConfig fields")
+    study = Study(str(data.get("name", path.stem)), str(data.get("description", f"user study {path.name}")), blocks,
+                  task=data.get("task", "reacher"), figure=str(data.get("figure", "bars")), base=base)
+    study.file_seeds = data.get("seeds")  # type: ignore[attr-defined]
+    study.file_preset = data.get("preset")  # type: ignore[attr-defined]
+    check(study.file_seeds is None or (isinstance(study.file_seeds, int) and study.file_seeds >= 1),
+          f"study file {path}: 'seeds' must be a positive integer")
+    validate(study)
+    return study
+
+
+def validate(study: Study) -> None:
+    for i, block in enumerate(study.blocks):
+        for name, values in block.factors.items():
+            check(name in FACTORS, f"study {study.name}: unknown factor {name!r}; known factors: {', '.join(FACTORS)}")
+            check(isinstance(values, list) and values, f"study {study.name}: factor {name!r} needs a non-empty list of values")
+            check(all(isinstance(v, (str, int, float)) for v in values),
+                  f"study {study.name}: values of factor {name!r} must be strings or numbers")
+        check(not ("feature_set" in block.factors and "distractors_kept" in block.factors),
+              f"study {study.name}: a block sets the feature set through feature_set or distractors_kept, not both")
+
+
+def apply_base(cfg: PipelineConfig, base: dict) -> PipelineConfig:
+    """Overrides of PipelineConfig fields from JSON (nested RL/reward configs as objects)."""
+    fields = set(PipelineConfig.__dataclass_fields__)
+    unknown = set(base) - fields
+    check(not unknown, f"unknown PipelineConfig fields {', '.join(sorted(unknown))}; known: {', '.join(sorted(fields))}")
+    try:
+        d = asdict(cfg)
+        for k, v in base.items():
+            d[k] = {**d[k], **v} if isinstance(d[k], dict) and isinstance(v, dict) else v
+        return PipelineConfig.from_dict(d)
+    except (TypeError, ValueError) as e:
+        raise MisrewardError(f"bad PipelineConfig override: {e}") from None
+
+
+def build_cells(study: Study, preset: str = "quick", task: str | None = None, seeds: int | None = None,
+                base: PipelineConfig | None = None, overrides: dict[str, list] | None = None) -> list[Cell]:
+    """Every cell of a study. ``task`` replaces the study's task (and a ``task`` factor);
+    ``overrides`` replaces the values of factors wherever a block crosses them (e.g. to shrink a
+    study for a test); ``base`` replaces the preset's config."""
+    validate(study)
+    overrides = overrides or {}
+    for name in overrides:
+        check(name in FACTORS, f"unknown factor {name!r} in overrides; known factors: {', '.join(FACTORS)}")
+    preset = getattr(study, "file_preset", None) or preset
+    cfg0 = base if base is not None else pipeline.preset(preset)
+    cfg0 = apply_base(cfg0, study.base) if study.base else cfg0
+    seeds = seeds if seeds is not None else getattr(study, "file_seeds", None)
+    seed_list = tuple(range(seeds)) if seeds is not None else cfg0.seeds
+    check(len(seed_list) >= 1, f"--seeds must be >= 1; got {seeds}")
+    if task is not None:
+        tasks.get(task)
+    cells = []
+    for block in study.blocks:
+        factors = {k: list(overrides.get(k, v)) for k, v in block.factors.items()}
+        if "feature_set" not in factors and "distractors_kept" not in factors:  # cross the preset's feature sets
+            factors["feature_set"] = list(overrides.get("feature_set", cfg0.feature_sets))
+        if task is not None and "task" in factors:
+            factors["task"] = [task]
+        default_task = task or study.task or cfg0.task
+        names = [n for n in _ORDER if n in factors]
+        for values in itertools.product(*(factors[n] for n in names)):
+            combo = dict(zip(names, values))
+            cfg = replace(cfg0, task=default_task)
+            for n in names:
+                cfg = FACTORS[n](cfg, combo[n])
+            tasks.get(cfg.task).resolve(cfg.feature_sets[0])  # unknown feature sets fail before any training
+            ordered = {n: combo[n] for n in [*block.factors, *factors] if n in combo}  # the study's order, for labels
+            for seed in seed_list:
+                cells.append(Cell(study.name, block.label, ordered, seed, replace(cfg, seeds=(seed,))))
+    keys = [c.key for c in cells]
+    check(len(set(keys)) == len(keys), f"study {study.name} has duplicate cells")
+    return cells

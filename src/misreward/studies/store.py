@@ -1,0 +1,116 @@
+"""The results store: one Parquet file per finished cell under ``<out>/results/<study>/``, written
+atomically (temp file + rename) so concurrently finishing cells never clash and a killed sweep
+never leaves a half-written row. ``load_results(out)`` reads them all as one pandas table
+(config columns + metric columns); ``summary`` aggregates it over seeds."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from misreward.artifacts import read_json, write_json
+from misreward.errors import MisrewardError, check
+from misreward.studies.aggregate import summarize
+
+RESULTS = "results"
+MANIFEST = "study.json"
+CONFIG_COLUMNS = ["study", "cell", "block", "group", "seed", "task", "feature_set", "size", "teacher", "hidden",
+                  "reward_lr", "reward_weight_decay", "algo", "rl_steps", "expert_steps", "n_val", "n_test",
+                  "eval_episodes", "factors"]
+METRIC_COLUMNS = ["train_acc", "val_acc", "test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt",
+                  "success_pref", "success_gt", "random_return", "mislabel_rate", "recovered_fraction", "misidentified",
+                  "epic_rewl", "epic_rewl_low", "epic_rewl_high", "epic_rl", "epic_rl_low", "epic_rl_high",
+                  "kl", "kl_accuracy", "probe_score", "seconds"]
+
+
+def results_dir(out) -> Path:
+    return Path(out) / RESULTS
+
+
+def cell_path(out, study: str, key: str) -> Path:
+    return results_dir(out) / study / f"{key}.parquet"
+
+
+def failure_path(out, study: str, key: str) -> Path:
+    return results_dir(out) / study / f"{key}.failed.json"
+
+
+def is_finished(out, study: str, key: str) -> bool:
+    return cell_path(out, study, key).exists()
+
+
+def write_row(out, study: str, key: str, row: dict) -> Path:
+    """Write one cell's row atomically; clears an earlier failure record of the cell."""
+    path = cell_path(out, study, key)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        pd.DataFrame([row]).to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    failure_path(out, study, key).unlink(missing_ok=True)
+    return path
+
+
+def write_failure(out, study: str, key: str, error: str, attempts: int) -> None:
+    write_json(failure_path(out, study, key), {"cell": key, "error": error, "attempts": attempts})
+
+
+def failures(out, study: str | None = None) -> list[dict]:
+    pattern = f"{study}/*.failed.json" if study else "*/*.failed.json"
+    return [read_json(p) for p in sorted(results_dir(out).glob(pattern))]
+
+
+def write_manifest(out, study: str, manifest: dict) -> None:
+    write_json(results_dir(out) / study / MANIFEST, manifest)
+
+
+def read_manifest(out, study: str) -> dict:
+    path = results_dir(out) / study / MANIFEST
+    return read_json(path) if path.exists() else {}
+
+
+def studies(out) -> list[str]:
+    d = results_dir(out)
+    return sorted(p.name for p in d.iterdir() if p.is_dir() and (any(p.glob("*.parquet")) or (p / MANIFEST).exists())) if d.exists() else []
+
+
+def load_results(out, study: str | None = None) -> pd.DataFrame:
+    """All finished cells of all studies under ``out`` (or of one study) as one table, one row per
+    cell and seed. An empty table (with the standard columns) when nothing has finished."""
+    d = results_dir(out)
+    check(Path(out).exists(), f"results root {out} does not exist")
+    files = sorted(d.glob(f"{study}/*.parquet" if study else "*/*.parquet")) if d.exists() else []
+    if not files:
+        return pd.DataFrame(columns=CONFIG_COLUMNS + METRIC_COLUMNS)
+    frames = []
+    for f in files:
+        try:
+            frames.append(pd.read_parquet(f))
+        except Exception as e:  # noqa: BLE001 - a foreign or damaged file
+            raise MisrewardError(f"cannot read result file {f} ({type(e).__name__}: {e}); delete it to rerun that cell") from None
+    return pd.concat(frames, ignore_index=True)
+
+
+def factor_columns(df: pd.DataFrame) -> list[str]:
+    """The factor names a study crossed (from the ``factors`` JSON column), in first-seen order."""
+    names: dict[str, None] = {}
+    for text in df.get("factors", []):
+        for k in json.loads(text):
+            names[k] = None
+    return list(names)
+
+
+def summary(out, study: str, by: list[str] | None = None) -> pd.DataFrame:
+    """A study's cells aggregated over seeds (mean, 95% bootstrap interval, IQM per metric)."""
+    df = load_results(out, study)
+    check(len(df) > 0, f"no finished cells of study {study!r} under {out}")
+    by = by or ["block", "group"]
+    return summarize(df, by, [m for m in METRIC_COLUMNS if m not in ("seconds",)])
