@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "misreward.studies.commands",
     "misreward.diagnostics.commands",
     "misreward.teachers.commands",
+    "misreward.reports.commands",
 ]
 
 

@@ -1,0 +1,84 @@
+"""The studies' figures in the paper's form, from a seed-aggregated summary (``studies.aggregate``):
+bars with 95% bootstrap intervals, the distractor sensitivity line, grouped noise / capacity bars."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+PREF, GT = "tab:red", "tab:blue"
+
+
+def _err(s: pd.DataFrame, m: str) -> np.ndarray:
+    return np.abs(np.stack([s[m] - s[m + "_low"], s[m + "_high"] - s[m]]).astype(float))
+
+
+def pref_gt_bars(s: pd.DataFrame, labels: list[str], title: str = ""):
+    """True return and success of PREF vs GT per group, with 95% bootstrap intervals over seeds."""
+    fig, axes = plt.subplots(1, 2, figsize=(max(7, 1.3 * len(s) + 3), 3.6))
+    x = np.arange(len(s))
+    for ax, metric, name in ((axes[0], "true", "True return"), (axes[1], "success", "Success")):
+        for k, (who, color) in enumerate((("pref", PREF), ("gt", GT))):
+            m = f"{metric}_{who}"
+            ax.bar(x + (k - 0.5) * 0.38, s[m], 0.38, yerr=_err(s, m), color=color, capsize=3, label=who.upper())
+        ax.set_xticks(x, labels, rotation=30 if len(s) > 3 else 0, ha="right" if len(s) > 3 else "center", fontsize=8)
+        ax.set_title(name)
+        ax.axhline(0, color="k", lw=0.5)
+    axes[0].legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def grouped_bars(s: pd.DataFrame, x: str, hue: str, metrics=(("true_pref", "True return (PREF)"), ("success_pref", "Success (PREF)")),
+                 title: str = ""):
+    """PREF's metrics per ``x`` value (e.g. teacher), one bar per ``hue`` value (e.g. feature set),
+    with the GT mean of each hue as a dashed line (the noise and capacity figures)."""
+    xs, hues = list(dict.fromkeys(s[x])), list(dict.fromkeys(s[hue]))
+    fig, axes = plt.subplots(1, len(metrics), figsize=(max(7, 1.1 * len(xs) * len(hues) + 3), 3.6))
+    axes = np.atleast_1d(axes)
+    width = 0.8 / len(hues)
+    colors = plt.cm.tab10.colors
+    for ax, (m, name) in zip(axes, metrics):
+        for k, h in enumerate(hues):
+            sub = s[s[hue] == h].set_index(x).reindex(xs)
+            ax.bar(np.arange(len(xs)) + (k - (len(hues) - 1) / 2) * width, sub[m], width, yerr=_err(sub, m),
+                   color=colors[k % 10], capsize=3, label=f"{hue}={h}")
+            gt = m.replace("_pref", "_gt")
+            if gt in sub and gt != m:
+                ax.axhline(float(np.nanmean(sub[gt])), color=colors[k % 10], ls="--", lw=1)
+        ax.set_xticks(np.arange(len(xs)), [str(v) for v in xs], rotation=20, ha="right", fontsize=8)
+        ax.set_title(name + " (dashed: GT)")
+        ax.axhline(0, color="k", lw=0.5)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def sensitivity_line(s: pd.DataFrame, x: str = "distractors_kept", title: str = ""):
+    """True return and success of PREF against the number of distractor columns kept (Fig. 3b),
+    with the 95% interval as a band and GT as a dashed reference."""
+    s = s.sort_values(x)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for ax, metric, name in ((axes[0], "true", "True return"), (axes[1], "success", "Success")):
+        xv = s[x].astype(float)
+        ax.plot(xv, s[f"{metric}_pref"], "o-", color=PREF, label="PREF")
+        ax.fill_between(xv, s[f"{metric}_pref_low"], s[f"{metric}_pref_high"], color=PREF, alpha=0.2)
+        ax.plot(xv, s[f"{metric}_gt"], "--", color=GT, label="GT")
+        ax.set_xlabel("distractor columns kept")
+        ax.set_title(name)
+    axes[0].legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def save(fig, path) -> str:
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path.name
