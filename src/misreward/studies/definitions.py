@@ -30,7 +30,7 @@ import re
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from misreward import pipeline, tasks
+from misreward import pipeline, tasks, teachers
 from misreward.artifacts import config_hash, to_jsonable
 from misreward.errors import MisrewardError, check
 from misreward.pipeline import PipelineConfig
@@ -253,7 +253,8 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
             cfg = replace(cfg0, task=default_task)
             for n in names:
                 cfg = FACTORS[n](cfg, combo[n])
-            tasks.get(cfg.task).resolve(cfg.feature_sets[0])  # unknown feature sets fail before any training
+            tasks.get(cfg.task).resolve(cfg.feature_sets[0])  # unknown feature sets and teachers fail before any training
+            teachers.canonical(cfg.teacher)
             ordered = {n: combo[n] for n in [*block.factors, *factors] if n in combo}  # the study's order, for labels
             for seed in seed_list:
                 cells.append(Cell(study.name, block.label, ordered, seed, replace(cfg, seeds=(seed,))))

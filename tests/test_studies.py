@@ -1,0 +1,186 @@
+"""Studies for real at test size: definitions, in-process cells sharing cached stages, the Parquet
+store, aggregation, a small Ray sweep with a failing cell, and a sweep killed mid-way and rerun."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from misreward import cli, pipeline
+from misreward.errors import MisrewardError
+from misreward.policy.algorithms import RLConfig
+from misreward.reward.train import RewardConfig
+from misreward.studies import (STUDIES, bootstrap_ci, build_cells, get_study, iqm, load_results, run_study, summarize,
+                               summary)
+from misreward.studies import store
+
+TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=4, expert=RLConfig("sac", 1500), rl=RLConfig("sac", 1500),
+            reward=RewardConfig(max_epochs=5))
+DIAG = {"bootstrap": 50, "epic_samples": 512, "kl_trajectories": 20}
+TINY_JSON = {"size": 12, "n_val": 6, "n_test": 6, "eval_episodes": 4, "expert": {"algo": "sac", "steps": 1500},
+             "rl": {"algo": "sac", "steps": 1500}, "reward": {"max_epochs": 5}}
+
+
+def tiny(**kw):
+    return pipeline.preset("quick", **{**TINY, **kw})
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return tmp_path_factory.mktemp("studies")
+
+
+# -- definitions --------------------------------------------------------------------------------
+def test_builtin_studies_have_the_papers_cells():
+    counts = {name: len(build_cells(s, "quick")) for name, s in STUDIES.items()}
+    assert counts == {"table1": 9, "distractors": 2 * 2 + 9, "capacity": 2 * 6, "noise": 2 * 5, "partial": 2, "complex": 2}
+    assert len(build_cells(STUDIES["noise"], "paper")) == 30  # the paper preset's three seeds
+    assert len(build_cells(STUDIES["table1"], "quick", task="reacher", seeds=2)) == 3 * 2
+    sens = [c for c in build_cells(STUDIES["distractors"], "quick") if c.block == "sensitivity"]
+    assert [c.factors["distractors_kept"] for c in sens] == list(range(9))
+    from misreward import tasks
+
+    spec = tasks.get("reacher")
+    widths = [len(spec.resolve(c.cfg.feature_sets[0])) for c in sens]
+    assert widths == [5 + k for k in range(9)]  # causal (5 columns) + k distractor columns
+    assert list(spec.resolve(sens[-1].cfg.feature_sets[0])) == list(spec.resolve("full"))
+    cap = {c.cfg.reward.hidden for c in build_cells(STUDIES["capacity"], "quick")}
+    assert () in cap and (256, 256, 256, 256) in cap
+    assert {c.cfg.task for c in build_cells(STUDIES["partial"], "quick")} == {"feeding"}
+    assert {c.cfg.feature_sets[0] for c in build_cells(STUDIES["complex"], "quick")} == {"causal", "causal_scratched"}
+
+
+def test_bad_studies_fail_with_one_line(tmp_path):
+    with pytest.raises(MisrewardError, match="unknown study 'nope'"):
+        get_study("nope")
+    cases = {"notjson.json": "{oops", "list.json": "[1]", "factor.json": json.dumps({"factors": {"colour": ["red"]}}),
+             "empty.json": json.dumps({"factors": {"size": []}}), "both.json": json.dumps({"factors": {}, "blocks": []}),
+             "key.json": json.dumps({"factors": {"size": ["S"]}, "sedes": 2}),
+             "base.json": json.dumps({"factors": {"size": ["S"]}, "base": {"nope": 1}}),
+             "fs.json": json.dumps({"factors": {"feature_set": ["no_such_set"]}})}
+    for name, text in cases.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(MisrewardError) as e:
+            build_cells(get_study(str(tmp_path / name)))
+        assert "\n" not in str(e.value), name
+    assert cli.main(["study", str(tmp_path / "factor.json"), "--workers", "0", "--out", str(tmp_path)]) == 2
+    assert cli.main(["study", "noise", "--factor", "teacher=bogus", "--workers", "0", "--out", str(tmp_path)]) == 2
+
+
+def test_bootstrap_and_iqm():
+    assert bootstrap_ci([2.0]) == (2.0, 2.0, 2.0)
+    m, lo, hi = bootstrap_ci([0.0, 1.0, 2.0, 3.0, 4.0])
+    assert m == 2.0 and 0.0 < lo < 2.0 < hi < 4.0
+    assert bootstrap_ci([0.0, 1.0, 2.0, 3.0, 4.0]) == (m, lo, hi)  # seeded
+    wide, narrow = bootstrap_ci([0, 10, 20]), bootstrap_ci([9, 10, 11])
+    assert wide[2] - wide[1] > 5 * (narrow[2] - narrow[1])
+    assert iqm([1, 2, 3, 4, 100, -100, 2.5, 3.5]) == pytest.approx(np.mean([2, 2.5, 3, 3.5]))
+    import pandas as pd
+
+    s = summarize(pd.DataFrame({"g": ["a", "a", "b"], "seed": [0, 1, 0], "x": [1.0, 3.0, 5.0]}), ["g"], ["x"])
+    assert list(s["g"]) == ["a", "b"] and list(s["x"]) == [2.0, 5.0] and list(s["n_seeds"]) == [2, 1]
+    assert s.loc[1, "x_low"] == s.loc[1, "x_high"] == 5.0
+
+
+# -- studies in-process -------------------------------------------------------------------------
+def test_distractors_study_runs_and_shares_stages(root):
+    res = run_study("distractors", root, base=tiny(), workers=0, diagnostics=DIAG,
+                    overrides={"size": [12], "distractors_kept": [0, 8]})
+    assert res.ok and len(res.finished) == 4 and not res.skipped
+    df = load_results(root, "distractors")
+    assert len(df) == 4 and set(df["block"]) == {"bars", "sensitivity"}
+    for col in ("test_acc", "true_pref", "true_gt", "epic_rewl", "epic_rl", "kl", "seconds"):
+        assert df[col].notna().all(), col
+    assert ((df["test_acc"] >= 0) & (df["test_acc"] <= 1)).all() and (df["true_gt"] < 0).all()
+    assert (df["epic_rewl"] >= 0).all() and (df["epic_rl"] <= 1).all()
+    stages = {r.group: json.loads(r.stages) for r in df.itertuples()}
+    # k = 8 distractor columns kept is the full feature set: the same reward and PREF stages;
+    # k = 0 is the causal set; every cell shares one dataset and one GT policy.
+    assert stages["12 · 8"]["reward"] == stages["12 · full"]["reward"]
+    assert stages["12 · 0"]["pref"] == stages["12 · causal"]["pref"]
+    assert len({s["dataset"] for s in stages.values()}) == 1 and len({s["gt"] for s in stages.values()}) == 1
+    assert df.loc[df.group == "12 · 8", "true_pref"].item() == df.loc[df.group == "12 · full", "true_pref"].item()
+    s = summary(root, "distractors")
+    assert len(s) == 4 and {"true_pref_low", "true_pref_high", "epic_rl_iqm"} <= set(s.columns)
+
+    again = run_study("distractors", root, base=tiny(), workers=0, overrides={"size": [12], "distractors_kept": [0, 8]})
+    assert sorted(again.skipped) == sorted(res.finished) and not again.finished
+
+
+def test_noise_and_table1_studies_in_one_store(root):
+    res = run_study("noise", root, base=tiny(), workers=0, diagnostics=False,
+                    overrides={"teacher": ["oracle", "mistakes:eps=0.3"], "feature_set": ["causal"]})
+    assert res.ok and len(res.finished) == 2
+    t1 = run_study("table1", root, task="reacher", base=tiny(), workers=0, diagnostics=False, overrides={"size": [12]})
+    assert t1.ok and len(t1.cells) == 1
+    df = load_results(root)
+    assert set(df["study"]) == {"distractors", "noise", "table1"}
+    noise = df[df.study == "noise"].set_index("teacher")
+    assert noise.loc["oracle", "mislabel_rate"] == 0.0
+    assert 0.15 < noise.loc["mistakes:eps=0.3", "mislabel_rate"] < 0.45  # ~30% of the labels flipped
+    assert np.isnan(noise.loc["oracle", "epic_rl"])  # diagnostics were off for this study
+    # table1's only cell (reacher, size 12, full) is the distractors study's full cell: same stages.
+    t1_stages = json.loads(df[df.study == "table1"].iloc[0]["stages"])
+    d_full = json.loads(df[(df.study == "distractors") & (df.group == "12 · full")].iloc[0]["stages"])
+    assert t1_stages["pref"] == d_full["pref"]
+
+
+def test_partial_and_complex_studies_run_on_the_assistive_tasks(tmp_path):
+    # Assistive episodes are 200 slow steps: the fewest trajectories that still make pairs.
+    small = tiny(size=4, n_val=2, n_test=2, eval_episodes=1, epsilons=(0.0, 1.0), expert=RLConfig("sac", 1100),
+                 rl=RLConfig("sac", 1100))
+    for name, task, sets in (("partial", "feeding", {"causal", "partial"}), ("complex", "itch_scratching", {"causal", "causal_scratched"})):
+        res = run_study(name, tmp_path, base=small, workers=0, diagnostics=False)
+        assert res.ok, res.failed
+        df = load_results(tmp_path, name)
+        assert set(df["feature_set"]) == sets and set(df["task"]) == {task}
+        assert df["train_acc"].between(0, 1).all() and df["true_gt"].notna().all()
+
+
+# -- Ray ---------------------------------------------------------------------------------------
+def test_ray_sweep_retries_and_reports_a_failing_cell(tmp_path):
+    study_file = tmp_path / "lr.json"
+    study_file.write_text(json.dumps({"name": "lr", "base": {**TINY_JSON, "feature_sets": ["causal"]},
+                                      "factors": {"lr": [0.001, -1.0]}}))  # Adam refuses a negative lr
+    res = run_study(str(study_file), tmp_path, workers=2, cpus_per_cell=1, diagnostics=False)
+    assert len(res.finished) == 1 and len(res.failed) == 1
+    (bad,) = res.failed
+    assert "lr=-1.0" in bad and "learning rate" in res.failed[bad].lower()
+    failure = store.failures(tmp_path, "lr")
+    assert len(failure) == 1 and failure[0]["attempts"] == 2  # tried, retried once, reported
+    df = load_results(tmp_path, "lr")
+    assert list(df["reward_lr"]) == [0.001] and df["test_acc"].between(0, 1).all()
+
+
+# -- a killed sweep -------------------------------------------------------------------------------
+def test_killed_sweep_reruns_only_the_unfinished_cells(tmp_path):
+    study_file = tmp_path / "kill.json"
+    study_file.write_text(json.dumps({"name": "kill", "seeds": 2, "base": TINY_JSON,
+                                      "factors": {"feature_set": ["full", "causal"]}}))
+    out = tmp_path / "out"
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    proc = subprocess.Popen([sys.executable, "-m", "misreward.cli", "study", str(study_file), "--workers", "0",
+                             "--out", str(out), "--no-diagnostics"], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, start_new_session=True)
+    results = out / "results" / "kill"
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(results.glob("*.parquet")) and proc.poll() is None:
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = sorted(results.glob("*.parquet"))
+    assert 1 <= len(first) < 4, proc.stderr.read().decode()[-2000:]
+    mtimes = {p.name: p.stat().st_mtime_ns for p in first}
+    assert not list(results.glob(".*.tmp"))  # nothing half-written looks finished
+
+    res = run_study(str(study_file), out, workers=0, diagnostics=False)
+    assert sorted(f"{k}.parquet" for k in res.skipped) == sorted(mtimes)
+    assert len(res.finished) == 4 - len(mtimes) and res.ok
+    assert {p.name: p.stat().st_mtime_ns for p in results.glob("*.parquet") if p.name in mtimes} == mtimes
+    df = load_results(out, "kill")
+    assert len(df) == 4 and sorted(df["seed"]) == [0, 0, 1, 1] and df["cell"].is_unique
