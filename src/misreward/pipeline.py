@@ -127,7 +127,7 @@ def epsilon_sweep(trajectories: Trajectories) -> list[dict]:
 
 
 def preference_set(trajectories: Trajectories, columns: np.ndarray, teacher: str, seed: int):
-    labelling = teachers.label(trajectories.rewards, all_pairs(len(trajectories)), teacher, seed)
+    labelling = teachers.label(trajectories.rewards, all_pairs(len(trajectories)), teacher, seed, trajectories.lengths)
     data = PreferenceSet(trajectories.select(columns), labelling.pairs, labelling.labels, trajectories.lengths)
     return data, labelling
 

@@ -1,0 +1,28 @@
+"""``misreward run`` end to end through the CLI at a tiny budget: table on stdout, report on disk."""
+
+import json
+
+from misreward.cli import main
+
+
+def test_run_prints_table_and_writes_report(tmp_path, capsys):
+    args = ["run", "--preset", "quick", "--size", "12", "--seeds", "1", "--rl-steps", "1500", "--expert-steps", "1500",
+            "--eval-episodes", "4", "--features", "causal", "--out", str(tmp_path), "--name", "cli"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "| causal |" in out and "Test acc" in out
+    run_dir = tmp_path / "runs" / "cli"
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["config"]["rl"]["steps"] == 1500 and results["config"]["size"] == "12"
+    html = (run_dir / "report.html").read_text()
+    assert "<table>" in html and "data:image/png;base64," in html
+    assert (run_dir / "returns.png").stat().st_size > 5000
+
+
+def test_run_rejects_bad_options_in_one_line(tmp_path, capsys):
+    assert main(["run", "--size", "XL", "--out", str(tmp_path)]) == 2
+    assert "unknown dataset size 'XL'" in capsys.readouterr().err
+    assert main(["run", "--features", "full,nothing", "--out", str(tmp_path)]) == 2
+    assert "unknown feature or feature set 'nothing'" in capsys.readouterr().err
+    assert main(["run", "--task", "pong", "--out", str(tmp_path)]) == 2
+    assert "unknown task 'pong'" in capsys.readouterr().err
