@@ -88,3 +88,25 @@ def test_unknown_feature_set_fails_before_training(tmp_path):
     with pytest.raises(MisrewardError, match="unknown feature or feature set 'fancy'"):
         pipeline.run(pipeline.preset("quick", **{**TINY, "feature_sets": ("full", "fancy")}), tmp_path, "bad")
     assert not (tmp_path / "stages").exists()
+
+
+@pytest.mark.parametrize("teacher", ["oracle", "stochastic:beta=1", "myopic:gamma=0.9", "skip:quantile=0.5",
+                                     "mistakes:eps=0.3", "equal:margin=2", "myopic:gamma=0.99+stochastic:beta=1+mistakes:eps=0.1"])
+def test_reward_stage_runs_with_each_teacher(tiny_run, teacher):
+    root, results, _ = tiny_run
+    from dataclasses import replace
+    from pathlib import Path
+
+    cfg = replace(pipeline.preset("quick", **TINY), teacher=teacher)
+    dataset_dir = Path(results["rows"][0]["stages"]["dataset"])
+    metrics = read_json(pipeline.reward_stage(root / "stages", cfg, dataset_dir, "causal", 0) / "metrics.json")
+    stats = metrics["labelling"]
+    assert stats["teacher"] == teacher and 0 <= metrics["test_accuracy"] <= 1
+    if teacher == "oracle":
+        assert stats["mislabel_rate"] == 0 and stats["n_skipped"] == 0
+    if teacher.startswith("skip"):
+        assert stats["n_skipped"] == 15  # both of the pair among the 6 of 12 below the median
+    if teacher.startswith("mistakes"):
+        assert 0.1 < stats["mislabel_rate"] < 0.55
+    if teacher.startswith("equal"):
+        assert stats["n_ties"] > 0

@@ -41,6 +41,8 @@ def config_from_args(args) -> pipeline.PipelineConfig:
         reward = replace(reward, lr=args.lr)
     if args.weight_decay is not None:
         reward = replace(reward, weight_decay=args.weight_decay)
+    if args.no_normalize:
+        reward = replace(reward, normalize=False)
     return replace(cfg, reward=reward)
 
 
@@ -58,6 +60,7 @@ def _run(args) -> None:
 
 def add_run_options(p, preset: str) -> None:
     p.add_argument("--preset", default=preset, choices=sorted(pipeline.PRESETS))
+    p.add_argument("--paper", action="store_const", const="paper", dest="preset", help="shorthand for --preset paper")
     p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages are cached here)")
     p.add_argument("--name", help="run name (default: the preset's)")
     p.add_argument("--task")
@@ -72,6 +75,7 @@ def add_run_options(p, preset: str) -> None:
     p.add_argument("--hidden")
     p.add_argument("--lr", type=float)
     p.add_argument("--weight-decay", type=float)
+    p.add_argument("--no-normalize", action="store_true", help="do not standardise the reward model's inputs")
     p.set_defaults(func=_run)
 
 
