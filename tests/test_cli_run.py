@@ -26,3 +26,6 @@ def test_run_rejects_bad_options_in_one_line(tmp_path, capsys):
     assert "unknown feature or feature set 'nothing'" in capsys.readouterr().err
     assert main(["run", "--task", "pong", "--out", str(tmp_path)]) == 2
     assert "unknown task 'pong'" in capsys.readouterr().err
+    assert main(["run", "--teacher", "noisy:eps=0.1", "--out", str(tmp_path)]) == 2
+    assert "unknown teacher 'noisy'" in capsys.readouterr().err
+    assert not (tmp_path / "stages").exists()  # every check ran before any training

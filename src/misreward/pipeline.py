@@ -160,8 +160,12 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
     root = Path(root)
     stages = root / "stages"
     spec = tasks.get(cfg.task)
+    # Fail on bad names and sizes before any training.
     for fs in cfg.feature_sets:
-        spec.resolve(fs)  # fail on unknown names before any training
+        spec.resolve(fs)
+    size_to_count(cfg.size)
+    teachers.parse(cfg.teacher)
+    cfg.expert.resolved(), cfg.rl.resolved()
     log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
     expert_dir = policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
     expert_eval = read_json(evaluation_stage(stages, cfg.task, expert_dir, cfg.eval_episodes, 0) / "summary.json")
