@@ -22,7 +22,8 @@ from misreward import tasks
 from misreward.artifacts import read_json
 from misreward.data.trajectories import Trajectories
 from misreward.diagnostics import SelectColumns, epic_distance, feature_reward, probe, transitions
-from misreward.diagnostics._util import spearman, torch_threads
+from misreward.diagnostics._util import spearman
+from misreward.threads import torch_threads
 from misreward.diagnostics.run import action_bounds, action_columns
 from misreward.errors import check
 from misreward.reward.model import RewardModel
