@@ -6,6 +6,7 @@ import numpy as np
 
 from misreward.data.rollouts import Policy, rollout
 from misreward.data.trajectories import Trajectories
+from misreward.progress import Progress
 from misreward.reward.model import RewardModel
 
 
@@ -16,7 +17,8 @@ def learned_returns(model: RewardModel, trajectories: Trajectories, columns: np.
 
 def evaluate_policy(task: str, policy: Policy, n_episodes: int, seed: int) -> Trajectories:
     """Deterministic rollouts (ε = 0) of a policy on fresh episodes."""
-    return rollout(task, policy, n_episodes, epsilon=0.0, seed=seed)
+    with Progress(n_episodes, "evaluation", "episode") as bar:
+        return rollout(task, policy, n_episodes, epsilon=0.0, seed=seed, progress=bar)
 
 
 def summarize(trajectories: Trajectories) -> dict:
