@@ -54,9 +54,10 @@ class PipelineConfig:
 
 
 PRESETS = {
-    # The demo: one seed, size M, SAC at the 120k steps that reach GT success > 0.8 on Reacher;
-    # about a quarter hour on 2 cores (the expert is the GT policy, so three RL runs in all).
-    "quick": PipelineConfig(size="M", expert=RLConfig("sac", 120_000), rl=RLConfig("sac", 120_000), eval_episodes=50),
+    # The demo: one seed, size M, SAC for 80k steps, where Reacher training success already
+    # reaches 0.81-0.84 in all three seeds of docs/results.md; the expert is the GT policy, so three
+    # RL runs in all, about 14 min on 2 cores.
+    "quick": PipelineConfig(size="M", expert=RLConfig("sac", 80_000), rl=RLConfig("sac", 80_000), eval_episodes=50),
     # The paper's setting (Reacher): size L, SAC, 1M RL steps, 3 seeds.
     "paper": PipelineConfig(size="L", seeds=(0, 1, 2), expert=RLConfig("sac", 1_000_000),
                             rl=RLConfig("sac", 1_000_000), eval_episodes=100),
