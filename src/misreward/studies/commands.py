@@ -127,6 +127,6 @@ def add_study_command(sub) -> None:
 
 
 def add_commands(sub) -> None:
-    add_run_options(sub.add_parser("demo", help="the Reacher study at a small budget (~14 min on 2 cores), with a report"), "quick")
+    add_run_options(sub.add_parser("demo", help="the Reacher study at a small budget (~12 min on 2 cores), with a report"), "quick")
     add_run_options(sub.add_parser("run", help="the Table-1 pipeline (PREF vs GT) for a task, with presets"), "paper")
     add_study_command(sub)
