@@ -14,7 +14,6 @@ import time
 
 import gymnasium as gym
 import mujoco
-import numpy as np
 
 from common import machine
 from misreward import tasks

@@ -1,7 +1,6 @@
 """``misreward report`` for real: a tiny study's pages, figures and PREF|GT rollout GIFs, checked in
 a headless Chromium (skipped when Chromium is not installed)."""
 
-import os
 import re
 import shutil
 import subprocess

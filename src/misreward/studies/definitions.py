@@ -34,8 +34,6 @@ from misreward import pipeline, tasks, teachers
 from misreward.artifacts import config_hash, to_jsonable
 from misreward.errors import MisrewardError, check
 from misreward.pipeline import PipelineConfig
-from misreward.policy.algorithms import RLConfig
-from misreward.reward.train import RewardConfig
 
 
 # -- factors -----------------------------------------------------------------------------------

@@ -275,7 +275,6 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
         experts.setdefault(json.dumps([c.cfg.task, d["expert"], c.cfg.expert_seed, c.cfg.eval_episodes], sort_keys=True), d)
         shared.setdefault(json.dumps([c.cfg.task, d["expert"], d["rl"], d["size"], d["n_val"], d["n_test"], d["epsilons"],
                                       c.cfg.eval_episodes, c.seed], sort_keys=True), d)
-    quiet = lambda job, res: None  # noqa: E731
     warn = lambda job: log.warning("shared stage %s failed: %s", job.name, job.error)  # noqa: E731
     for phase, fn, configs in (("experts", _expert_job, experts), ("datasets and GT", _shared_job, shared)):
         jobs = [Job(f"{phase} {i}", fn, (d, str(out)), is_cell=False) for i, d in enumerate(configs.values())]

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 
 from misreward.data import dataset_file
 from misreward.data.segments import MODES
