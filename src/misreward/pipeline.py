@@ -16,7 +16,7 @@ from misreward.artifacts import read_json, run_stage, write_json
 from misreward.data.pairs import all_pairs, size_to_count
 from misreward.data.rollouts import noise_injection
 from misreward.data.trajectories import Trajectories
-from misreward.errors import MisrewardError
+from misreward.errors import MisrewardError, check
 from misreward.evaluation.policy_eval import evaluate_policy, learned_returns, summarize
 from misreward.evaluation.table import aggregate
 from misreward.policy.algorithms import RLConfig, load_policy, policy_fn, train_policy
@@ -25,6 +25,7 @@ from misreward.reward.train import PreferenceSet, RewardConfig, evaluate, train_
 
 log = logging.getLogger("misreward")
 SPLITS = ("train", "val", "test")
+DATA_SOURCES = ("noise", "checkpoints")
 
 
 @dataclass
@@ -42,6 +43,10 @@ class PipelineConfig:
     rl: RLConfig = field(default_factory=RLConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     eval_episodes: int = 100
+    # The paper's appendix variants; the defaults are the main study and leave stage hashes as they were.
+    data_source: str = "noise"  # noise (ε-greedy expert) | checkpoints (T-REX: the expert's RL checkpoints)
+    kl_penalty: float = 0.0  # λ: PREF trains on r̂ − λ·logit of a discriminator of RL vs reward-learning data
+    iterations: int = 0  # rounds of the appendix's online loop after PREF (0: offline only)
 
     @staticmethod
     def from_dict(d: dict) -> "PipelineConfig":
@@ -166,6 +171,9 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
         spec.resolve(fs)
     size_to_count(cfg.size)
     teachers.parse(cfg.teacher)
+    check(cfg.data_source in DATA_SOURCES, f"unknown data source {cfg.data_source!r}; use one of {', '.join(DATA_SOURCES)}")
+    check(np.isfinite(cfg.kl_penalty) and cfg.kl_penalty >= 0, f"kl_penalty must be a finite number >= 0; got {cfg.kl_penalty}")
+    check(int(cfg.iterations) == cfg.iterations and cfg.iterations >= 0, f"iterations must be an integer >= 0; got {cfg.iterations}")
     cfg.expert.resolved(), cfg.rl.resolved()
     log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
     expert_dir = policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)

@@ -12,6 +12,8 @@ Factors (``FACTORS``) and what they change in the preset's ``PipelineConfig``:
 - ``distractors_kept``: k -> feature set ``causal`` plus the task's first k distractor columns.
 - ``hidden``: reward-model hidden sizes, ``"128x64"`` or ``"linear"``.
 - ``lr``, ``weight_decay``: reward-model optimiser; ``rl_steps``, ``expert_steps``: RL budgets.
+- ``data_source`` (noise | checkpoints), ``kl_penalty`` (λ), ``iterations`` (online rounds): the
+  appendix's variants, fields of the same name.
 
 A user-defined study is a JSON file (``load_study_file``)::
 
@@ -79,6 +81,9 @@ FACTORS = {
     "weight_decay": lambda cfg, v: replace(cfg, reward=replace(cfg.reward, weight_decay=float(v))),
     "rl_steps": lambda cfg, v: _rl(cfg, "rl", v),
     "expert_steps": lambda cfg, v: _rl(cfg, "expert", v),
+    "data_source": lambda cfg, v: replace(cfg, data_source=str(v)),
+    "kl_penalty": lambda cfg, v: replace(cfg, kl_penalty=float(v)),
+    "iterations": lambda cfg, v: replace(cfg, iterations=int(v)),
 }
 # Applied first, so that e.g. distractors_kept sees the cell's task.
 _ORDER = ["task"] + [f for f in FACTORS if f != "task"]
@@ -129,6 +134,8 @@ class Cell:
 
 PAPER_TASKS = ["reacher", "feeding", "itch_scratching"]
 NOISE_TEACHERS = ["oracle", "stochastic:beta=1", "myopic:gamma=0.99", "skip:quantile=0.25", "mistakes:eps=0.1"]
+KL_LAMBDAS = [0, 0.01, 0.1, 1, 10]
+ITERATIONS = 5  # the paper ran 50 rounds; each round costs a policy fine-tune
 CAPACITIES = ["linear", "64", "128x64", "256x256", "256x256x256", "256x256x256x256"]
 
 STUDIES: dict[str, Study] = {s.name: s for s in [
@@ -147,6 +154,15 @@ STUDIES: dict[str, Study] = {s.name: s for s in [
           [Block({"feature_set": ["causal", "partial"]})], task="feeding"),
     Study("complex", "Itch Scratching without and with the 'scratched' indicator (Fig. 7).",
           [Block({"feature_set": ["causal", "causal_scratched"]})], task="itch_scratching"),
+    Study("datagen", "Noise injection vs RL checkpoints (T-REX style) as the source of the preference "
+          "trajectories, with and without distractors (Appendix: data generation).",
+          [Block({"data_source": ["noise", "checkpoints"], "feature_set": ["full", "causal"]})]),
+    Study("klpenalty", "RL on the learned reward minus lambda x the logit of a discriminator pretrained on "
+          "reward-learning vs RL state-actions, lambda in {0, 0.01, 0.1, 1, 10} (Appendix: KL penalty).",
+          [Block({"kl_penalty": KL_LAMBDAS, "feature_set": ["full"]})], figure="sensitivity"),
+    Study("iterative", "The appendix's online loop: roll out the current policy, label new pairs against old "
+          "and new trajectories, fine-tune reward and policy, repeat; offline (0 rounds) vs online.",
+          [Block({"iterations": [0, ITERATIONS], "feature_set": ["full", "causal"]})]),
 ]}
 
 

@@ -74,7 +74,8 @@ def cell_row(cell: Cell, row: dict, diag: dict | None, seconds: float, run_dir: 
            "hidden": hidden_label(cfg.reward.hidden), "reward_lr": cfg.reward.lr,
            "reward_weight_decay": cfg.reward.weight_decay, "algo": cfg.rl.algo, "rl_steps": cfg.rl.steps,
            "expert_steps": cfg.expert.steps, "n_val": cfg.n_val, "n_test": cfg.n_test,
-           "eval_episodes": cfg.eval_episodes, "factors": json.dumps(cell.factors)}
+           "eval_episodes": cfg.eval_episodes, "data_source": cfg.data_source, "kl_penalty": cfg.kl_penalty,
+           "iterations": cfg.iterations, "factors": json.dumps(cell.factors)}
     for k, v in cell.factors.items():  # factors that are not config columns (e.g. distractors_kept)
         out.setdefault(k, v)
     for k in ("train_acc", "val_acc", "test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt",
