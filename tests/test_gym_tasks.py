@@ -100,3 +100,25 @@ def test_bad_actions_fail_with_one_line():
     env.reset(seed=0)
     with pytest.raises(MisrewardError, match="action must be 6 finite numbers"):
         env.step(np.zeros(5))
+
+
+@pytest.mark.parametrize("name, algo", [("lunar_lander", "ppo"), ("half_cheetah", "sac")])
+def test_whole_pipeline_runs_on_the_gym_tasks(tmp_path, name, algo):
+    from misreward import pipeline
+    from misreward.policy.algorithms import RLConfig
+    from misreward.reward.train import RewardConfig
+
+    cfg = pipeline.preset("quick", task=name, size=8, n_val=4, n_test=4, eval_episodes=2, epsilons=(0.0, 1.0),
+                          expert=RLConfig(algo, 1100), rl=RLConfig(algo, 1100), reward=RewardConfig(max_epochs=3))
+    rows = pipeline.run(cfg, tmp_path, name)["rows"]
+    assert [r["feature_set"] for r in rows] == ["full", "causal"]
+    for r in rows:
+        assert 0 <= r["test_acc"] <= 1 and np.isfinite([r["true_pref"], r["true_gt"], r["learned_pref"]]).all()
+
+
+def test_sac_on_discrete_lunar_lander_fails_in_one_line(tmp_path, capsys):
+    from misreward.cli import main
+
+    assert main(["run", "--task", "lunar_lander", "--algo", "sac", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "SAC needs continuous actions" in err[0] and "--algo ppo" in err[0]

@@ -6,13 +6,14 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import gymnasium as gym
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from misreward import tasks
-from misreward.errors import MisrewardError
+from misreward.errors import MisrewardError, check
 from misreward.policy.wrappers import LearnedRewardVecEnv, RewardFn
 from misreward.progress import Progress
 from misreward.threads import torch_threads
@@ -55,6 +56,45 @@ class _ProgressCallback(BaseCallback):
         self.bar.close()
 
 
+def check_compatible(task: str, algo: str) -> None:
+    """SAC acts in continuous spaces only: say so in one line before any training starts."""
+    if algo.lower() == "sac":
+        env = tasks.make(task)
+        space = env.action_space
+        env.close()
+        if not isinstance(space, gym.spaces.Box):
+            raise MisrewardError(f"SAC needs continuous actions but task {task} has {space}; use --algo ppo")
+
+
+class _CheckpointCallback(BaseCallback):
+    """Saves the model at ``n`` steps spread evenly over training, the first before any update
+    (the near-random initial policy, T-REX's worst demonstrator) and the last at the end."""
+
+    def __init__(self, total: int, n: int, directory: Path):
+        super().__init__()
+        self.targets = [round(total * k / (n - 1)) for k in range(n)]
+        self.directory, self.saved = Path(directory), []
+
+    def _save(self) -> None:
+        name = f"step_{self.num_timesteps:09d}.zip"
+        self.model.save(self.directory / name)
+        self.saved.append({"step": int(self.num_timesteps), "file": f"{self.directory.name}/{name}"})
+        self.targets.pop(0)
+
+    def _on_training_start(self) -> None:
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._save()
+
+    def _on_step(self) -> bool:
+        # The last target waits for the end of training: a vector step may overshoot it.
+        if len(self.targets) > 1 and self.num_timesteps >= self.targets[0]:
+            self._save()
+        return True
+
+    def _on_training_end(self) -> None:
+        self._save()
+
+
 def make_env(task: str, n_envs: int, seed: int, reward_fn: RewardFn | None = None, columns=None):
     """SB3 vector env of a task; with ``reward_fn`` its reward is the learned one."""
     spec = tasks.get(task)
@@ -65,20 +105,30 @@ def make_env(task: str, n_envs: int, seed: int, reward_fn: RewardFn | None = Non
 
 
 def train_policy(task: str, config: RLConfig, seed: int, out_dir: Path, reward_fn: RewardFn | None = None,
-                 columns=None, desc: str = "RL") -> tuple[BaseAlgorithm, dict]:
+                 columns=None, desc: str = "RL", checkpoints: int = 0) -> tuple[BaseAlgorithm, dict]:
     """Train a policy with SB3 and save it to ``out_dir/policy.zip``; TensorBoard logs go to
-    ``out_dir/tb`` (``rollout/ep_rew_mean`` there is the environment's true return)."""
+    ``out_dir/tb`` (``rollout/ep_rew_mean`` there is the environment's true return).
+    ``checkpoints`` >= 2 also saves that many snapshots to ``out_dir/checkpoints`` (listed in the
+    returned info), evenly spaced from the initial policy to the final one."""
     config = config.resolved()
+    check(checkpoints == 0 or 2 <= checkpoints <= config.steps, f"checkpoints must be 0 or 2..{config.steps}; got {checkpoints}")
+    check_compatible(task, config.algo)
     venv = make_env(task, config.n_envs, seed, reward_fn, columns)
     algo = ALGORITHMS[config.algo]
     model = algo("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(Path(out_dir) / "tb"), **config.kwargs)
+    callbacks = [_ProgressCallback(config.steps, desc)]
+    if checkpoints:
+        callbacks.append(_CheckpointCallback(config.steps, checkpoints, Path(out_dir) / "checkpoints"))
     start = time.time()
     with torch_threads():
-        model.learn(total_timesteps=config.steps, callback=_ProgressCallback(config.steps, desc))
+        model.learn(total_timesteps=config.steps, callback=callbacks)
     seconds = time.time() - start
     model.save(Path(out_dir) / "policy.zip")
     venv.close()
-    return model, {"seconds": seconds, "steps_per_second": config.steps / max(seconds, 1e-9), "config": config}
+    info = {"seconds": seconds, "steps_per_second": config.steps / max(seconds, 1e-9), "config": config}
+    if checkpoints:
+        info["checkpoints"] = callbacks[1].saved
+    return model, info
 
 
 def load_policy(path: Path, algo: str) -> BaseAlgorithm:
