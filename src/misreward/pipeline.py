@@ -19,7 +19,7 @@ from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError, check
 from misreward.evaluation.policy_eval import evaluate_policy, learned_returns, summarize
 from misreward.evaluation.table import aggregate
-from misreward.policy.algorithms import RLConfig, load_policy, policy_fn, train_policy
+from misreward.policy.algorithms import RLConfig, check_compatible, load_policy, policy_fn, train_policy
 from misreward.reward.model import RewardModel
 from misreward.reward.train import PreferenceSet, RewardConfig, evaluate, train_reward
 
@@ -174,7 +174,8 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
     check(cfg.data_source in DATA_SOURCES, f"unknown data source {cfg.data_source!r}; use one of {', '.join(DATA_SOURCES)}")
     check(np.isfinite(cfg.kl_penalty) and cfg.kl_penalty >= 0, f"kl_penalty must be a finite number >= 0; got {cfg.kl_penalty}")
     check(int(cfg.iterations) == cfg.iterations and cfg.iterations >= 0, f"iterations must be an integer >= 0; got {cfg.iterations}")
-    cfg.expert.resolved(), cfg.rl.resolved()
+    for rl in (cfg.expert, cfg.rl):
+        check_compatible(cfg.task, rl.resolved().algo)
     log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
     expert_dir = policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
     expert_eval = read_json(evaluation_stage(stages, cfg.task, expert_dir, cfg.eval_episodes, 0) / "summary.json")
