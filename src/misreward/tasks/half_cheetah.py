@@ -66,5 +66,6 @@ SPEC = TaskSpec(
     success=lambda info: bool(info["distance"] > SUCCESS_DISTANCE),
     description="planar cheetah running forward; true reward x_velocity - 0.1|a|^2 (Gymnasium's); "
     "success: the episode travels more than 140 in x.",
-    expert_defaults={"algo": "sac", "steps": 1_000_000},  # unmeasured here
+    # budgets unmeasured here
+    rl_presets={"quick": {"algo": "sac", "steps": 100_000}, "paper": {"algo": "sac", "steps": 1_000_000}},
 )

@@ -94,6 +94,6 @@ SPEC = TaskSpec(
     "reward-state columns prev_shaping, crashed, at_rest, outside the paper's sets); "
     "success: final step has both legs down inside the flags (|x| <= 0.2), not crashed.",
     named_sets={"full": PAPER, "causal": tuple(n for n in PAPER if n != "angular_velocity"), "state": STATE},
-    # unmeasured here: Gymnasium-zoo-scale budgets for discrete Lunar Lander
-    expert_defaults={"algo": "ppo", "steps": 1_000_000},
+    # discrete actions rule out SAC; budgets unmeasured here (RL Zoo-scale for PPO)
+    rl_presets={"quick": {"algo": "ppo", "steps": 200_000}, "paper": {"algo": "ppo", "steps": 1_000_000}},
 )

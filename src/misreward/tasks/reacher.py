@@ -58,6 +58,5 @@ SPEC = TaskSpec(
     success=lambda info: bool(info["distance"] < SUCCESS_DISTANCE),
     description="2-link arm reaching a random target; true reward -|fingertip-target| - |a|^2; "
     "success: final distance < 0.05.",
-    expert_defaults={"algo": "sac", "steps": 120_000},
     action_features=("torque",),
 )

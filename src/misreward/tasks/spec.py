@@ -43,7 +43,9 @@ class TaskSpec:
     success: Callable[[dict], bool]  # final step's info -> success
     description: str = ""
     named_sets: dict[str, tuple[str, ...]] = field(default_factory=dict)  # extra named sets
-    expert_defaults: dict = field(default_factory=dict)  # RL settings that train a good expert
+    # preset name -> RLConfig fields (algo, steps, n_envs, kwargs) for the expert, PREF and GT on
+    # this task; a preset the task does not name keeps the pipeline preset's (Reacher's) RL.
+    rl_presets: dict[str, dict] = field(default_factory=dict)
     action_features: tuple[str, ...] = ("action",)  # the blocks that hold the step's action
 
     # -- columns -------------------------------------------------------------------------------

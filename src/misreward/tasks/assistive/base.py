@@ -15,6 +15,12 @@ from misreward.tasks.assistive.builder import PREFIX
 CONTROL_DT = 0.1  # one control step, as assistive-gym (5 x 0.02 s on pybullet)
 ACTION_SCALE = 0.05  # rad of joint-target change per unit action
 HORIZON = 200
+# The paper's PPO for Feeding and Itch Scratching (RLlib: train batch 19,200, 50 SGD iterations
+# over minibatches of 128, lambda 0.95, [100, 100] hidden), in SB3 terms with 8 envs; lr 5e-5 and
+# clip 0.3 are RLlib's PPO defaults, where SB3's 3e-4 would overshoot over 50 epochs.
+PAPER_PPO = {"algo": "ppo", "steps": 1_000_000,
+             "kwargs": {"n_steps": 2400, "batch_size": 128, "n_epochs": 50, "gae_lambda": 0.95, "learning_rate": 5e-5,
+                        "clip_range": 0.3, "policy_kwargs": {"net_arch": [100, 100]}}}
 
 
 def quat_axis(axis, angle: float) -> np.ndarray:

@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 
 from misreward.tasks.assistive import builder as b
-from misreward.tasks.assistive.base import CONTROL_DT, HORIZON, AssistiveEnv, quat_axis, quat_mul
+from misreward.tasks.assistive.base import CONTROL_DT, HORIZON, PAPER_PPO, AssistiveEnv, quat_axis, quat_mul
 from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, TaskSpec
 
 TIMESTEP = 0.01
@@ -255,5 +255,5 @@ SPEC = TaskSpec(
     "look-alike on MuJoCo); reward -|spoon-mouth| - 0.01|a| + 20/food eaten - 5/spilled + "
     "preferences; success: at least 6 of 8 eaten.",
     named_sets={"partial": tuple(f.name for f in FEATURES if f.tag == CAUSAL and f.name not in FOOD_FEATURES)},
-    expert_defaults={"algo": "sac", "steps": 500_000},  # unmeasured: no expert was trained here
+    rl_presets={"quick": PAPER_PPO, "paper": PAPER_PPO},
 )

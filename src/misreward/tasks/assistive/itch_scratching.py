@@ -208,5 +208,5 @@ SPEC = TaskSpec(
     "least 25 scratches. The scratch indicator is not a function of the paper's 42 features.",
     named_sets={"full": PAPER, "causal": PAPER_CAUSAL, "full_scratched": PAPER + ("scratched",),
                 "causal_scratched": PAPER_CAUSAL + ("scratched",)},
-    expert_defaults={"algo": "sac", "steps": 500_000},  # unmeasured: no expert was trained here
+    rl_presets={"quick": {"algo": "sac", "steps": 300_000}, "paper": {"algo": "sac", "steps": 300_000}},
 )
