@@ -1,6 +1,10 @@
 """The spine: expert -> noise-injected trajectories -> teacher labels -> reward model -> PREF and
 GT policies -> evaluation -> Table 1. Each stage is a cached directory under ``root`` (see
 ``artifacts``), so reruns and other runs reuse finished experts, datasets, rewards and policies.
+
+The appendix's variants add stages without changing the main study's: ``data_source="checkpoints"``
+takes the train / val trajectories from the expert's RL checkpoints (a re-run of the expert's
+training that saves them), ``kl_penalty=λ>0`` trains PREF on r̂ − λ·logit of a discriminator stage.
 """
 
 from __future__ import annotations
@@ -14,18 +18,23 @@ import numpy as np
 from misreward import tasks, teachers
 from misreward.artifacts import read_json, run_stage, write_json
 from misreward.data.pairs import all_pairs, size_to_count
+from misreward.data.checkpoints import checkpoint_rollouts
 from misreward.data.rollouts import noise_injection
 from misreward.data.trajectories import Trajectories
+from misreward.diagnostics.kl import Discriminator, fit_discriminator
 from misreward.errors import MisrewardError, check
 from misreward.evaluation.policy_eval import evaluate_policy, learned_returns, summarize
 from misreward.evaluation.table import aggregate
 from misreward.policy.algorithms import RLConfig, check_compatible, load_policy, policy_fn, train_policy
+from misreward.policy.kl_penalty import PenalizedReward
 from misreward.reward.model import RewardModel
 from misreward.reward.train import PreferenceSet, RewardConfig, evaluate, train_reward
 
 log = logging.getLogger("misreward")
 SPLITS = ("train", "val", "test")
 DATA_SOURCES = ("noise", "checkpoints")
+CHECKPOINTS = 6  # T-REX source: snapshots of the expert's training, the initial policy to the final one
+DISCRIMINATOR_TRAJECTORIES = 50  # per side, for the KL penalty's discriminator (the paper's KL diagnostic uses 50)
 
 
 @dataclass
@@ -76,30 +85,50 @@ def preset(name: str, **overrides) -> PipelineConfig:
 
 
 # -- stages ----------------------------------------------------------------------------------
-def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Path | None = None) -> Path:
-    """A policy trained on the true reward (``reward_dir`` None: GT / expert) or a learned one (PREF)."""
+def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Path | None = None,
+                 checkpoints: int = 0, kl_penalty: float = 0.0, discriminator_dir: Path | None = None) -> Path:
+    """A policy trained on the true reward (``reward_dir`` None: GT / expert) or a learned one (PREF).
+
+    ``checkpoints``: also save that many snapshots over training (see ``train_policy``).
+    ``kl_penalty`` λ > 0 with ``discriminator_dir``: PREF on r̂ − λ·logit_D (``PenalizedReward``).
+    Either adds keys to the stage's config only when used, so default stages keep their hashes.
+    """
     rl = rl.resolved()
+    check(kl_penalty == 0 or (reward_dir is not None and discriminator_dir is not None),
+          "a KL-penalised policy needs a learned reward and a discriminator stage")
     config = {"task": task, "rl": rl, "seed": seed, "reward": reward_dir.name if reward_dir else None}
+    if checkpoints:
+        config["checkpoints"] = int(checkpoints)
+    if kl_penalty:
+        config.update(kl_penalty=float(kl_penalty), discriminator=discriminator_dir.name)
 
     def build(out: Path) -> None:
         reward_fn = columns = None
         if reward_dir is not None:
+            spec = tasks.get(task)
             model = RewardModel.load(reward_dir)
-            reward_fn, columns = model.predict, tasks.get(task).resolve(model.feature_names)
-        desc = f"RL {'PREF' if reward_dir else 'GT'} ({rl.algo}, seed {seed})"
-        _, info = train_policy(task, rl, seed, out, reward_fn, columns, desc=desc)
+            reward_fn, columns = model.predict, spec.resolve(model.feature_names)
+            if kl_penalty:  # the discriminator reads every feature column
+                reward_fn = PenalizedReward(model, columns, Discriminator.load(discriminator_dir), kl_penalty)
+                columns = np.arange(spec.dim)
+        desc = f"RL {'PREF' if reward_dir else 'GT'}{f' λ={kl_penalty:g}' if kl_penalty else ''} ({rl.algo}, seed {seed})"
+        _, info = train_policy(task, rl, seed, out, reward_fn, columns, desc=desc, checkpoints=checkpoints)
         write_json(out / "metrics.json", info)
 
     return run_stage(root, "policies", config, build)
+
+
+def stage_policy(policy_dir: Path, file: str = "policy.zip"):
+    """Deterministic action function of a policy stage's final policy (or one of its checkpoints)."""
+    algo = read_json(policy_dir / "config.json")["config"]["rl"]["algo"]
+    return policy_fn(load_policy(policy_dir / file, algo))
 
 
 def evaluation_stage(root: Path, task: str, policy_dir: Path, n_episodes: int, seed: int) -> Path:
     config = {"policy": policy_dir.name, "n_episodes": n_episodes, "seed": seed}
 
     def build(out: Path) -> None:
-        algo = read_json(policy_dir / "config.json")["config"]["rl"]["algo"]
-        model = load_policy(policy_dir / "policy.zip", algo)
-        trajectories = evaluate_policy(task, policy_fn(model), n_episodes, seed=10_000 + seed)
+        trajectories = evaluate_policy(task, stage_policy(policy_dir), n_episodes, seed=10_000 + seed)
         trajectories.save(out / "rollouts.npz")
         write_json(out / "summary.json", summarize(trajectories))
 
@@ -107,30 +136,66 @@ def evaluation_stage(root: Path, task: str, policy_dir: Path, n_episodes: int, s
 
 
 def dataset_stage(root: Path, cfg: PipelineConfig, expert_dir: Path, seed: int) -> Path:
-    """Disjoint train / val / test sets of ε-greedy expert rollouts, equal numbers per ε."""
+    """Disjoint train / val / test sets, of ε-greedy expert rollouts (equal numbers per ε) or, for
+    ``cfg.data_source == "checkpoints"``, train / val of the expert's RL checkpoints (equal numbers
+    per checkpoint; ``source`` is the checkpoint's step). The test set is noise-injected for every
+    source, identical to the noise dataset's, so test accuracy and the random-policy (ε = 1)
+    baseline compare across sources. The summary's sweep gives return and success per source."""
     counts = {"train": size_to_count(cfg.size), "val": cfg.n_val, "test": cfg.n_test}
     config = {"task": cfg.task, "expert": expert_dir.name, "epsilons": cfg.epsilons, "counts": counts, "seed": seed}
+    ckpt_dir = None
+    if cfg.data_source == "checkpoints":
+        # The cached expert has no checkpoints: the same training again (same config and seed), saving them.
+        ckpt_dir = policy_stage(root, cfg.task, cfg.expert, cfg.expert_seed, checkpoints=CHECKPOINTS)
+        config.update(source="checkpoints", checkpoints=ckpt_dir.name)
 
     def build(out: Path) -> None:
-        algo = read_json(expert_dir / "config.json")["config"]["rl"]["algo"]
-        policy = policy_fn(load_policy(expert_dir / "policy.zip", algo))
-        sweep = {}
+        expert = stage_policy(expert_dir)
+        sample = lambda n, s: noise_injection(cfg.task, expert, n, cfg.epsilons, seed=s)  # noqa: E731
+        sweep_key = ("epsilon_sweep", "epsilon")
+        if ckpt_dir is not None:
+            snapshots = [(c["step"], stage_policy(ckpt_dir, c["file"])) for c in read_json(ckpt_dir / "metrics.json")["checkpoints"]]
+            train_sample = lambda n, s: checkpoint_rollouts(cfg.task, snapshots, n, seed=s)  # noqa: E731
+            sweep_key = ("checkpoint_sweep", "step")
+        summary = {"counts": counts}
         for k, split in enumerate(SPLITS):
-            trajectories = noise_injection(cfg.task, policy, counts[split], cfg.epsilons, seed=3 * seed + k + 1)
+            make = train_sample if ckpt_dir is not None and split != "test" else sample
+            trajectories = make(counts[split], 3 * seed + k + 1)
             trajectories.save(out / f"{split}.npz")
             if split == "train":
-                sweep = epsilon_sweep(trajectories)
-        write_json(out / "summary.json", {"counts": counts, "epsilon_sweep": sweep})
+                summary[sweep_key[0]] = trajectories.sweep(sweep_key[1])
+        write_json(out / "summary.json", summary)
 
     return run_stage(root, "datasets", config, build)
 
 
-def epsilon_sweep(trajectories: Trajectories) -> list[dict]:
-    returns = trajectories.returns()
-    return [{"epsilon": float(e), "n": int((trajectories.source == e).sum()),
-             "true_return": float(returns[trajectories.source == e].mean()),
-             "success": float(trajectories.success[trajectories.source == e].mean())}
-            for e in np.unique(trajectories.source)]
+def discriminator_stage(root: Path, dataset_dir: Path, rollouts_dir: Path, seed: int) -> Path:
+    """The KL penalty's discriminator, trained once offline on all feature columns: the reward's
+    training trajectories (p, label 0) vs rollouts of the unpenalised PREF policy (q, label 1), up
+    to ``DISCRIMINATOR_TRAJECTORIES`` each. Saves ``discriminator.pt`` and its held-out KL metrics."""
+    config = {"dataset": dataset_dir.name, "rollouts": rollouts_dir.name, "trajectories": DISCRIMINATOR_TRAJECTORIES,
+              "seed": seed}
+
+    def build(out: Path) -> None:
+        rng = np.random.default_rng(seed)
+        p, q = (t.subset(np.sort(rng.choice(len(t), min(len(t), DISCRIMINATOR_TRAJECTORIES), replace=False)))
+                for t in (Trajectories.load(dataset_dir / "train.npz"), Trajectories.load(rollouts_dir / "rollouts.npz")))
+        disc, kl = fit_discriminator(p.features, q.features, p.lengths, q.lengths, seed=seed)
+        disc.save(out)
+        write_json(out / "metrics.json", kl.to_dict())
+
+    return run_stage(root, "discriminators", config, build)
+
+
+def kl_penalized(root: Path, cfg: PipelineConfig, dataset_dir: Path, reward_dir: Path, pref_dir: Path,
+                 seed: int) -> tuple[Path, Path | None]:
+    """(PREF policy, discriminator stage) for ``cfg.kl_penalty``: ``pref_dir`` itself for λ = 0; for
+    λ > 0 a policy on r̂ − λ·logit_D, D trained on the evaluation rollouts of ``pref_dir``."""
+    if not cfg.kl_penalty:
+        return pref_dir, None
+    rollouts_dir = evaluation_stage(root, cfg.task, pref_dir, cfg.eval_episodes, seed)
+    disc_dir = discriminator_stage(root, dataset_dir, rollouts_dir, seed)
+    return policy_stage(root, cfg.task, cfg.rl, seed, reward_dir, kl_penalty=cfg.kl_penalty, discriminator_dir=disc_dir), disc_dir
 
 
 def preference_set(trajectories: Trajectories, columns: np.ndarray, teacher: str, seed: int):
@@ -161,6 +226,14 @@ def reward_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set
 
 
 # -- the whole run ---------------------------------------------------------------------------
+def check_variants(cfg: PipelineConfig) -> None:
+    """One-line errors for the appendix variants' fields (also checked by studies before any cell runs)."""
+    check(cfg.data_source in DATA_SOURCES, f"unknown data source {cfg.data_source!r}; use one of {', '.join(DATA_SOURCES)}")
+    check(isinstance(cfg.kl_penalty, (int, float)) and np.isfinite(cfg.kl_penalty) and cfg.kl_penalty >= 0,
+          f"kl_penalty must be a finite number >= 0; got {cfg.kl_penalty}")
+    check(int(cfg.iterations) == cfg.iterations and cfg.iterations >= 0, f"iterations must be an integer >= 0; got {cfg.iterations}")
+
+
 def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "run") -> dict:
     """Run the pipeline for every feature set and seed; write ``root/runs/name/results.json``."""
     root = Path(root)
@@ -171,9 +244,7 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
         spec.resolve(fs)
     size_to_count(cfg.size)
     teachers.parse(cfg.teacher)
-    check(cfg.data_source in DATA_SOURCES, f"unknown data source {cfg.data_source!r}; use one of {', '.join(DATA_SOURCES)}")
-    check(np.isfinite(cfg.kl_penalty) and cfg.kl_penalty >= 0, f"kl_penalty must be a finite number >= 0; got {cfg.kl_penalty}")
-    check(int(cfg.iterations) == cfg.iterations and cfg.iterations >= 0, f"iterations must be an integer >= 0; got {cfg.iterations}")
+    check_variants(cfg)
     for rl in (cfg.expert, cfg.rl):
         check_compatible(cfg.task, rl.resolved().algo)
     log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
@@ -192,20 +263,26 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
             reward_dir = reward_stage(stages, cfg, dataset_dir, fs, seed)
             metrics = read_json(reward_dir / "metrics.json")
             pref_dir = policy_stage(stages, cfg.task, cfg.rl, seed, reward_dir)
+            pref_dir, disc_dir = kl_penalized(stages, cfg, dataset_dir, reward_dir, pref_dir, seed)
             pref_eval_dir = evaluation_stage(stages, cfg.task, pref_dir, cfg.eval_episodes, seed)
             model = RewardModel.load(reward_dir)
             columns = spec.resolve(model.feature_names)
             pref, gt = (Trajectories.load(d / "rollouts.npz") for d in (pref_eval_dir, gt_eval_dir))
+            # The return PREF optimised: r̂ − λ·logit_D with the penalty, else r̂ itself.
+            penalized = PenalizedReward(model, columns, Discriminator.load(disc_dir), cfg.kl_penalty) if disc_dir else None
+            objective = lambda t: penalized.returns(t.features, t.mask) if penalized else learned_returns(model, t, columns)  # noqa: E731
             rows.append({
                 "feature_set": fs, "seed": seed,
                 "train_acc": metrics["train_accuracy"], "val_acc": metrics["val_accuracy"], "test_acc": metrics["test_accuracy"],
                 "learned_pref": float(learned_returns(model, pref, columns).mean()),
                 "learned_gt": float(learned_returns(model, gt, columns).mean()),
+                "objective_pref": float(objective(pref).mean()), "objective_gt": float(objective(gt).mean()),
                 "true_pref": float(pref.returns().mean()), "true_gt": float(gt.returns().mean()),
                 "success_pref": float(pref.success.mean()), "success_gt": float(gt.success.mean()),
                 "random_return": random_return, "mislabel_rate": metrics["labelling"]["mislabel_rate"],
                 "stages": {"dataset": str(dataset_dir), "reward": str(reward_dir), "pref": str(pref_dir),
-                           "gt": str(gt_dir), "pref_eval": str(pref_eval_dir), "gt_eval": str(gt_eval_dir)},
+                           "gt": str(gt_dir), "pref_eval": str(pref_eval_dir), "gt_eval": str(gt_eval_dir),
+                           **({"discriminator": str(disc_dir)} if disc_dir else {})},
             })
             log.info("%s seed %d: test acc %.3f, true PREF %.2f vs GT %.2f", fs, seed, rows[-1]["test_acc"],
                      rows[-1]["true_pref"], rows[-1]["true_gt"])

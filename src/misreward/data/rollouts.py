@@ -63,9 +63,14 @@ def rollout(task: str, policy: Policy | None, n_episodes: int, epsilon: float = 
     return Trajectories(feats, rewards, spec.columns, spec.column_tags, np.full(n_episodes, float(epsilon)), success, lengths)
 
 
+def even_split(n: int, k: int) -> list[int]:
+    """``n`` items over ``k`` groups as evenly as possible (round robin: the first groups get the rest)."""
+    return [n // k + (i < n % k) for i in range(k)]
+
+
 def noise_injection(task: str, policy: Policy, n_trajectories: int, epsilons: Sequence[float], seed: int = 0) -> Trajectories:
     """``n_trajectories`` split as evenly as possible over the ε levels (round robin), ε-ordered."""
-    counts = [n_trajectories // len(epsilons) + (k < n_trajectories % len(epsilons)) for k in range(len(epsilons))]
+    counts = even_split(n_trajectories, len(epsilons))
     with Progress(n_trajectories, "rollouts", "traj") as bar:
         parts = [rollout(task, policy, c, eps, seed=seed * 1000 + k, progress=bar)
                  for k, (eps, c) in enumerate(zip(epsilons, counts)) if c > 0]

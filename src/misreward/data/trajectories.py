@@ -58,6 +58,13 @@ class Trajectories:
         """Features restricted to some column indices, (N, T, len(columns))."""
         return self.features[:, :, columns]
 
+    def sweep(self, key: str) -> list[dict]:
+        """Mean true return and success per ``source`` value (ε, or a checkpoint's training step),
+        each row named ``key``: the data quality a dataset's summary shows."""
+        returns = self.returns()
+        return [{key: float(s), "n": int((self.source == s).sum()), "true_return": float(returns[self.source == s].mean()),
+                 "success": float(self.success[self.source == s].mean())} for s in np.unique(self.source)]
+
     @staticmethod
     def concatenate(parts: list["Trajectories"]) -> "Trajectories":
         t = max(p.features.shape[1] for p in parts)

@@ -10,18 +10,27 @@ class proportions it was trained on, estimates log q(x)/p(x). Hence, on held-out
 and the symmetric KL is their sum. Samples are split train / validation (early stopping on the
 validation loss) / test (the estimates and the accuracy), by trajectory when given (N, T, D) arrays,
 so correlated steps of one episode never straddle the split.
+
+``fit_discriminator`` returns the trained ``Discriminator`` too: the KL-penalty variant of PREF
+(``policy.kl_penalty``) subtracts λ times its logit from the learned reward.
 """
 
 from __future__ import annotations
 
+import os
+import pickle
+import tempfile
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from misreward.diagnostics._util import as_finite, valid_steps
+from misreward.errors import MisrewardError, check
 from misreward.threads import torch_threads
-from misreward.errors import check
+
+DISCRIMINATOR_FILE = "discriminator.pt"
 
 
 @dataclass
@@ -55,17 +64,79 @@ def _split(x: np.ndarray, lengths, fractions, rng) -> list[np.ndarray]:
     return parts
 
 
-def symmetric_kl(*args, **kwargs) -> "KLResult":
+class Discriminator:
+    """A trained classifier of q's samples (1) vs p's (0) on raw features: ``logit(x)`` ≈ log q(x)/p(x).
+
+    Inputs are standardised by the training data's statistics, kept with the network so it is
+    used (and saved, ``save`` / ``load``) on raw features, like ``RewardModel``."""
+
+    def __init__(self, dim: int, hidden: Sequence[int] = (128, 128, 128), mean=None, std=None):
+        import torch
+        from torch import nn
+
+        self.dim, self.hidden = int(dim), [int(h) for h in hidden]
+        layers, d = [], self.dim
+        for h in self.hidden:
+            layers += [nn.Linear(d, h), nn.ReLU()]
+            d = h
+        self.net = nn.Sequential(*layers, nn.Linear(d, 1))
+        self.mean = np.zeros(dim) if mean is None else np.asarray(mean, dtype=np.float64)
+        self.std = np.ones(dim) if std is None else np.asarray(std, dtype=np.float64)
+        self._torch = torch
+
+    def tensor(self, x: np.ndarray):
+        return self._torch.as_tensor((np.asarray(x, dtype=np.float64) - self.mean) / self.std, dtype=self._torch.float32)
+
+    def logit(self, x: np.ndarray) -> np.ndarray:
+        """Estimated log q/p of raw features (..., D) -> (...), as float64."""
+        x = np.asarray(x)
+        check(x.shape[-1] == self.dim, f"the discriminator takes {self.dim} feature columns; got {x.shape[-1]}")
+        with torch_threads(1), self._torch.no_grad():
+            return self.net(self.tensor(x.reshape(-1, self.dim))).squeeze(-1).double().numpy().reshape(x.shape[:-1])
+
+    def save(self, directory: Path) -> None:
+        """``discriminator.pt`` (weights and input statistics) in ``directory``, written atomically."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=directory, suffix=".pt")
+        os.close(fd)
+        self._torch.save({"dim": self.dim, "hidden": self.hidden, "mean": self.mean.tolist(), "std": self.std.tolist(),
+                          "state": self.net.state_dict()}, tmp)
+        os.replace(tmp, directory / DISCRIMINATOR_FILE)
+
+    @staticmethod
+    def load(directory: Path) -> "Discriminator":
+        import torch
+
+        path = Path(directory) / DISCRIMINATOR_FILE
+        try:
+            d = torch.load(path, weights_only=True)
+            disc = Discriminator(d["dim"], d["hidden"], d["mean"], d["std"])
+            disc.net.load_state_dict(d["state"])
+        except FileNotFoundError:
+            raise MisrewardError(f"no discriminator in {directory}; expected {DISCRIMINATOR_FILE}") from None
+        except (KeyError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
+            raise MisrewardError(f"corrupt discriminator in {path} ({type(e).__name__}); delete its stage to retrain") from None
+        disc.net.eval()
+        return disc
+
+
+def symmetric_kl(*args, **kwargs) -> KLResult:
     """Discriminator estimate of D_KL(p‖q) + D_KL(q‖p) from samples (n, D) or trajectories (N, T, D);
-    see ``_symmetric_kl`` for the options."""
+    see ``fit_discriminator`` for the options."""
+    return fit_discriminator(*args, **kwargs)[1]
+
+
+def fit_discriminator(*args, **kwargs) -> tuple[Discriminator, KLResult]:
+    """Train a discriminator of q's samples vs p's and estimate the KLs on its held-out test split."""
     with torch_threads(1):
-        return _symmetric_kl(*args, **kwargs)
+        return _fit_discriminator(*args, **kwargs)
 
 
-def _symmetric_kl(samples_p, samples_q, lengths_p=None, lengths_q=None, hidden: Sequence[int] = (128, 128, 128),
-                 lr: float = 1e-3, weight_decay: float = 0.0, batch_size: int = 256, max_epochs: int = 200,
-                 patience: int = 10, split: tuple[float, float] = (0.6, 0.2), standardize: bool = True,
-                 seed: int = 0) -> KLResult:
+def _fit_discriminator(samples_p, samples_q, lengths_p=None, lengths_q=None, hidden: Sequence[int] = (128, 128, 128),
+                       lr: float = 1e-3, weight_decay: float = 0.0, batch_size: int = 256, max_epochs: int = 200,
+                       patience: int = 10, split: tuple[float, float] = (0.6, 0.2), standardize: bool = True,
+                       seed: int = 0) -> tuple[Discriminator, KLResult]:
     """``lengths_p/q``: valid steps per trajectory for 3-D samples. ``hidden``, ``lr``, ``weight_decay``,
     ``batch_size``: the MLP and Adam. Training stops after ``patience`` epochs without a lower
     validation loss and keeps the best weights. ``split``: train and validation fractions (the rest
@@ -81,21 +152,17 @@ def _symmetric_kl(samples_p, samples_q, lengths_p=None, lengths_q=None, hidden: 
     fr = (split[0], split[1])
     (p_tr, p_va, p_te), (q_tr, q_va, q_te) = _split(p, lengths_p, fr, rng), _split(q, lengths_q, fr, rng)
     x_tr = np.concatenate([p_tr, q_tr])
-    mu, sd = (x_tr.mean(0), np.where(x_tr.std(0) > 1e-8, x_tr.std(0), 1.0)) if standardize else (0.0, 1.0)
-    t = lambda a: torch.as_tensor((a - mu) / sd, dtype=torch.float32)
+    mu, sd = (x_tr.mean(0), np.where(x_tr.std(0) > 1e-8, x_tr.std(0), 1.0)) if standardize else (None, None)
+    torch.manual_seed(seed)
+    disc = Discriminator(p.shape[-1], hidden, mu, sd)
+    net = disc.net
     lab = lambda a, b: torch.cat([torch.zeros(len(a)), torch.ones(len(b))])
-    xtr, ytr = t(x_tr), lab(p_tr, q_tr)
-    xva, yva = t(np.concatenate([p_va, q_va])), lab(p_va, q_va)
+    xtr, ytr = disc.tensor(x_tr), lab(p_tr, q_tr)
+    xva, yva = disc.tensor(np.concatenate([p_va, q_va])), lab(p_va, q_va)
     # Balanced loss: each class weighs half, so the optimal logit is log q/p whatever the counts.
     w = lambda a, b: torch.cat([torch.full((len(a),), 0.5 / len(a)), torch.full((len(b),), 0.5 / len(b))])
     wtr, wva = w(p_tr, q_tr), w(p_va, q_va)
 
-    torch.manual_seed(seed)
-    layers, d = [], p.shape[-1]
-    for h in hidden:
-        layers += [nn.Linear(d, h), nn.ReLU()]
-        d = h
-    net = nn.Sequential(*layers, nn.Linear(d, 1))
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
     bce = nn.BCEWithLogitsLoss(reduction="none")
     gen = torch.Generator().manual_seed(seed)
@@ -118,9 +185,8 @@ def _symmetric_kl(samples_p, samples_q, lengths_p=None, lengths_q=None, hidden: 
             if bad >= patience:
                 break
     net.load_state_dict(best_state)
-    with torch.no_grad():
-        lp = net(t(p_te)).squeeze(-1).double().numpy()
-        lq = net(t(q_te)).squeeze(-1).double().numpy()
+    net.eval()
+    lp, lq = disc.logit(p_te), disc.logit(q_te)
     kl_pq, kl_qp = float(-lp.mean()), float(lq.mean())
     acc = 0.5 * float((lp < 0).mean() + (lq > 0).mean())
-    return KLResult(kl_pq + kl_qp, kl_pq, kl_qp, acc, len(x_tr), len(p_te) + len(q_te), epochs)
+    return disc, KLResult(kl_pq + kl_qp, kl_pq, kl_qp, acc, len(x_tr), len(p_te) + len(q_te), epochs)

@@ -1,5 +1,6 @@
 """The studies' figures in the paper's form, from a seed-aggregated summary (``studies.aggregate``):
-bars with 95% bootstrap intervals, the distractor sensitivity line, grouped noise / capacity bars."""
+bars with 95% bootstrap intervals, sensitivity lines (distractors kept, KL penalty λ), grouped
+noise / capacity bars."""
 
 from __future__ import annotations
 
@@ -60,17 +61,21 @@ def grouped_bars(s: pd.DataFrame, x: str, hue: str, metrics=(("true_pref", "True
     return fig
 
 
-def sensitivity_line(s: pd.DataFrame, x: str = "distractors_kept", title: str = ""):
-    """True return and success of PREF against the number of distractor columns kept (Fig. 3b),
-    with the 95% interval as a band and GT as a dashed reference."""
-    s = s.sort_values(x)
+def sensitivity_line(s: pd.DataFrame, x: str = "distractors_kept", title: str = "",
+                     xlabel: str = "distractor columns kept", xscale: str = "linear"):
+    """True return and success of PREF against a numeric factor ``x`` (Fig. 3b: distractor columns
+    kept; the KL-penalty figure: λ, on a ``symlog`` scale so λ = 0 shows), with the 95% interval
+    as a band and GT as a dashed reference."""
+    s = s.assign(**{x: s[x].astype(float)}).sort_values(x)
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
     for ax, metric, name in ((axes[0], "true", "True return"), (axes[1], "success", "Success")):
-        xv = s[x].astype(float)
+        xv = s[x]
         ax.plot(xv, s[f"{metric}_pref"], "o-", color=PREF, label="PREF")
         ax.fill_between(xv, s[f"{metric}_pref_low"], s[f"{metric}_pref_high"], color=PREF, alpha=0.2)
         ax.plot(xv, s[f"{metric}_gt"], "--", color=GT, label="GT")
-        ax.set_xlabel("distractor columns kept")
+        if xscale == "symlog":  # linear up to the smallest non-zero value, logarithmic beyond
+            ax.set_xscale("symlog", linthresh=float(xv[xv > 0].min()) if (xv > 0).any() else 1.0)
+        ax.set_xlabel(xlabel)
         ax.set_title(name)
     axes[0].legend()
     fig.suptitle(title)

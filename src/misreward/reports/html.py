@@ -158,15 +158,25 @@ def study_summary(df: pd.DataFrame) -> pd.DataFrame:
     return s
 
 
+# The numeric factors a "sensitivity" figure draws as a line: (x label, x scale, title).
+SENSITIVITY_X = {"distractors_kept": ("distractor columns kept", "linear", "distractor sensitivity"),
+                 "kl_penalty": ("λ (KL penalty)", "symlog", "PREF on r̂ − λ·logit_D")}
+
+
 def study_figure(s: pd.DataFrame, kind: str, study: str, media: Media) -> list[str]:
     out = []
-    if kind == "sensitivity" and "distractors_kept" in s:
-        bars, line = s[s["block"] != "sensitivity"], s[s["block"] == "sensitivity"]
+    x = next((c for c in SENSITIVITY_X if c in s), None)  # s carries only the study's factor columns
+    if kind == "sensitivity" and x:
+        on_line = s["block"] == "sensitivity"  # the distractors study: its sensitivity block, beside bars
+        if not on_line.any():  # a study of one block (klpenalty) is all line
+            on_line[:] = True
+        bars, line = s[~on_line], s[on_line]
         if len(bars):
             out.append(figures.save(figures.pref_gt_bars(bars, list(bars["group"]), "with (full) vs without (causal) distractors"),
                                     media.dir / f"study_{study}_bars.png"))
         if len(line):
-            out.append(figures.save(figures.sensitivity_line(line.astype({"distractors_kept": float}), title="distractor sensitivity"),
+            xlabel, xscale, title = SENSITIVITY_X[x]
+            out.append(figures.save(figures.sensitivity_line(line, x, title, xlabel, xscale),
                                     media.dir / f"study_{study}_sensitivity.png"))
         return out
     pairs = {"noise": ("teacher", "feature_set"), "capacity": ("hidden", "size")}

@@ -30,6 +30,10 @@ def config_from_args(args) -> pipeline.PipelineConfig:
         cfg = replace(cfg, teacher=args.teacher)
     if args.eval_episodes:
         cfg = replace(cfg, eval_episodes=args.eval_episodes)
+    if args.data_source:
+        cfg = replace(cfg, data_source=args.data_source)
+    if args.kl_penalty is not None:
+        cfg = replace(cfg, kl_penalty=args.kl_penalty)
     for key, steps in (("rl", args.rl_steps), ("expert", args.expert_steps)):
         rl = getattr(cfg, key)
         setattr_cfg = {key: RLConfig(args.algo or rl.algo, steps or rl.steps, rl.n_envs, rl.kwargs)}
@@ -76,6 +80,10 @@ def add_run_options(p, preset: str) -> None:
     p.add_argument("--lr", type=float)
     p.add_argument("--weight-decay", type=float)
     p.add_argument("--no-normalize", action="store_true", help="do not standardise the reward model's inputs")
+    p.add_argument("--data-source", help="preference trajectories: noise (ε-greedy expert, default) or checkpoints "
+                                         "(the expert's RL checkpoints, T-REX)")
+    p.add_argument("--kl-penalty", type=float, metavar="LAMBDA",
+                   help="train PREF on r̂ − λ·logit of a discriminator of RL vs reward-learning data (default 0)")
     p.set_defaults(func=_run)
 
 

@@ -269,6 +269,7 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
                 cfg = FACTORS[n](cfg, combo[n])
             tasks.get(cfg.task).resolve(cfg.feature_sets[0])  # unknown feature sets and teachers fail before any training
             teachers.canonical(cfg.teacher)
+            pipeline.check_variants(cfg)
             ordered = {n: combo[n] for n in [*block.factors, *factors] if n in combo}  # the study's order, for labels
             for seed in seed_list:
                 cells.append(Cell(study.name, block.label, ordered, seed, replace(cfg, seeds=(seed,))))

@@ -34,6 +34,14 @@ def _expert_job(cfg_dict: dict, out: str) -> dict:
     return {"expert": str(expert_dir)}
 
 
+def _checkpoints_job(cfg_dict: dict, out: str) -> dict:
+    """The expert's training again, saving the RL checkpoints of the T-REX data source."""
+    cfg = PipelineConfig.from_dict(cfg_dict)
+    stages = Path(out) / "stages"
+    return {"checkpoints": str(pipeline.policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed,
+                                                     checkpoints=pipeline.CHECKPOINTS))}
+
+
 def _shared_job(cfg_dict: dict, out: str) -> dict:
     """The seed's dataset and GT policy (+ evaluation) of a cell's config."""
     cfg = PipelineConfig.from_dict(cfg_dict)
@@ -44,6 +52,20 @@ def _shared_job(cfg_dict: dict, out: str) -> dict:
     gt_dir = pipeline.policy_stage(stages, cfg.task, cfg.rl, seed)
     pipeline.evaluation_stage(stages, cfg.task, gt_dir, cfg.eval_episodes, seed)
     return {"dataset": str(dataset_dir), "gt": str(gt_dir)}
+
+
+def _penalty_base_job(cfg_dict: dict, out: str) -> dict:
+    """What every KL-penalised cell of a reward builds on: the unpenalised PREF policy, its
+    rollouts and the discriminator (one RL run, not one per λ)."""
+    cfg = PipelineConfig.from_dict(cfg_dict)
+    stages = Path(out) / "stages"
+    seed = cfg.seeds[0]
+    expert_dir = pipeline.policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
+    dataset_dir = pipeline.dataset_stage(stages, cfg, expert_dir, seed)
+    reward_dir = pipeline.reward_stage(stages, cfg, dataset_dir, cfg.feature_sets[0], seed)
+    pref_dir = pipeline.policy_stage(stages, cfg.task, cfg.rl, seed, reward_dir)
+    rollouts_dir = pipeline.evaluation_stage(stages, cfg.task, pref_dir, cfg.eval_episodes, seed)
+    return {"discriminator": str(pipeline.discriminator_stage(stages, dataset_dir, rollouts_dir, seed))}
 
 
 def _cell_job(cell_dict: dict, out: str, diagnostics: dict | None) -> dict:
@@ -81,6 +103,7 @@ def cell_row(cell: Cell, row: dict, diag: dict | None, seconds: float, run_dir: 
     for k in ("train_acc", "val_acc", "test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt",
               "success_pref", "success_gt", "random_return", "mislabel_rate"):
         out[k] = float(row[k])
+    out["objective_pref"], out["objective_gt"] = _num(row, "objective_pref"), _num(row, "objective_gt")  # r̂ − λ·logit_D
     v = verdict(row)
     out["recovered_fraction"], out["misidentified"] = float(v["recovered_fraction"]), bool(v["misidentified"])
     epic = (diag or {}).get("epic", {})
@@ -268,17 +291,26 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
         init_ray(address)
         runner = lambda jobs, p, phase, d, f: _run_ray(jobs, p, phase, d, f, cpus_per_cell, workers)  # noqa: E731
 
-    # 1. shared stages: experts, then each seed's dataset and GT policy. Failures here are only
-    # logged: the cells rebuild what they need and report their own failure.
-    experts, shared = {}, {}
+    # 1. shared stages: experts (and the checkpointed re-runs of their training), then each seed's
+    # dataset and GT policy, then the unpenalised PREF policies that KL-penalised cells start
+    # from; each phase's jobs build disjoint stages. Failures here are only logged: the cells
+    # rebuild what they need and report their own failure.
+    experts, shared, penalty_bases = {}, {}, {}
     for c in todo:
         d = to_jsonable(c.cfg)
-        experts.setdefault(json.dumps([c.cfg.task, d["expert"], c.cfg.expert_seed, c.cfg.eval_episodes], sort_keys=True), d)
+        expert_key = [c.cfg.task, d["expert"], c.cfg.expert_seed]
+        experts.setdefault(json.dumps([*expert_key, c.cfg.eval_episodes], sort_keys=True), (_expert_job, d))
+        if c.cfg.data_source == "checkpoints":
+            experts.setdefault(json.dumps(["checkpoints", *expert_key], sort_keys=True), (_checkpoints_job, d))
         shared.setdefault(json.dumps([c.cfg.task, d["expert"], d["rl"], d["size"], d["n_val"], d["n_test"], d["epsilons"],
-                                      c.cfg.eval_episodes, c.seed], sort_keys=True), d)
+                                      c.cfg.eval_episodes, c.seed], sort_keys=True), (_shared_job, d))
+        if c.cfg.kl_penalty:
+            penalty_bases.setdefault(json.dumps({**d, "kl_penalty": 0}, sort_keys=True), (_penalty_base_job, d))
     warn = lambda job: log.warning("shared stage %s failed: %s", job.name, job.error)  # noqa: E731
-    for phase, fn, configs in (("experts", _expert_job, experts), ("datasets and GT", _shared_job, shared)):
-        jobs = [Job(f"{phase} {i}", fn, (d, str(out)), is_cell=False) for i, d in enumerate(configs.values())]
+    for phase, configs in (("experts", experts), ("datasets and GT", shared), ("unpenalised PREF", penalty_bases)):
+        if not configs:
+            continue
+        jobs = [Job(f"{phase} {i}", fn, (d, str(out)), is_cell=False) for i, (fn, d) in enumerate(configs.values())]
         p = Progress(study.name, len(jobs), stream)
         done_fn = lambda job, res, p=p: setattr(p, "done", p.done + 1)  # noqa: E731
         fail_fn = lambda job, p=p: (setattr(p, "failed", p.failed + 1), warn(job))  # noqa: E731

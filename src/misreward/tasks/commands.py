@@ -20,6 +20,8 @@ def _show(args) -> None:
         print(f"  {col:32s} {tag}")
     for k, v in spec.feature_sets().items():
         print(f"set {k}: {' + '.join(v)}")
+    for preset, rl in spec.rl_presets.items():
+        print(f"RL, preset {preset}: {rl['algo']} {rl['steps']:,} steps" + (f" {rl['kwargs']}" if rl.get("kwargs") else ""))
 
 
 def add_commands(sub) -> None:
