@@ -38,6 +38,26 @@ DISCRIMINATOR_TRAJECTORIES = 50  # per side, for the KL penalty's discriminator 
 
 
 @dataclass
+class OnlineConfig:
+    """Each round of the online loop (``iterations`` > 0; see ``misreward.iterative``). Paper (Reacher,
+    SAC): 10 rollouts, 10 reward epochs and 100 RLlib iterations of 400 steps, i.e. 40k RL steps per
+    round, 4% of its 1M offline steps, for 50 rounds."""
+
+    rollouts: int = 10  # trajectories of the current policy labelled per round (paper: 10)
+    reward_epochs: int = 10  # reward fine-tuning epochs per round (paper: 10)
+    rl_fraction: float = 0.04  # RL fine-tuning steps per round, as a fraction of rl.steps (paper: 40k / 1M)
+
+    def round_steps(self, rl_steps: int) -> int:
+        """The RL steps of one round for an offline budget of ``rl_steps``; one-line errors for bad settings."""
+        check(int(self.rollouts) == self.rollouts >= 1, f"online.rollouts must be an integer >= 1; got {self.rollouts}")
+        check(int(self.reward_epochs) == self.reward_epochs >= 1, f"online.reward_epochs must be an integer >= 1; got {self.reward_epochs}")
+        steps = int(round(self.rl_fraction * rl_steps)) if np.isfinite(self.rl_fraction) else 0
+        check(steps >= 1, f"online.rl_fraction={self.rl_fraction} of rl.steps={rl_steps} gives {steps} RL steps per round; "
+                          f"raise it so that a round fine-tunes the policy")
+        return steps
+
+
+@dataclass
 class PipelineConfig:
     task: str = "reacher"
     feature_sets: tuple[str, ...] = ("full", "causal")
@@ -56,12 +76,14 @@ class PipelineConfig:
     data_source: str = "noise"  # noise (ε-greedy expert) | checkpoints (T-REX: the expert's RL checkpoints)
     kl_penalty: float = 0.0  # λ: PREF trains on r̂ − λ·logit of a discriminator of RL vs reward-learning data
     iterations: int = 0  # rounds of the appendix's online loop after PREF (0: offline only)
+    online: OnlineConfig = field(default_factory=OnlineConfig)  # the settings of each round
 
     @staticmethod
     def from_dict(d: dict) -> "PipelineConfig":
         d = dict(d)
         d["expert"], d["rl"] = RLConfig(**d["expert"]), RLConfig(**d["rl"])
         d["reward"] = RewardConfig(**{**d["reward"], "hidden": tuple(d["reward"]["hidden"])})
+        d["online"] = OnlineConfig(**d.get("online", {}))  # configs saved before the field lack it
         for k in ("feature_sets", "epsilons", "seeds"):
             d[k] = tuple(d[k])
         return PipelineConfig(**d)
@@ -232,6 +254,8 @@ def check_variants(cfg: PipelineConfig) -> None:
     check(isinstance(cfg.kl_penalty, (int, float)) and np.isfinite(cfg.kl_penalty) and cfg.kl_penalty >= 0,
           f"kl_penalty must be a finite number >= 0; got {cfg.kl_penalty}")
     check(int(cfg.iterations) == cfg.iterations and cfg.iterations >= 0, f"iterations must be an integer >= 0; got {cfg.iterations}")
+    if cfg.iterations:
+        cfg.online.round_steps(cfg.rl.steps)
 
 
 def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "run") -> dict:
@@ -265,6 +289,13 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
             pref_dir = policy_stage(stages, cfg.task, cfg.rl, seed, reward_dir)
             pref_dir, disc_dir = kl_penalized(stages, cfg, dataset_dir, reward_dir, pref_dir, seed)
             pref_eval_dir = evaluation_stage(stages, cfg.task, pref_dir, cfg.eval_episodes, seed)
+            history = None
+            if cfg.iterations:  # the online loop goes on from here; the row reports its last round
+                from misreward import iterative  # imported here: it builds on this module's stages
+
+                history = iterative.run_rounds(stages, cfg, dataset_dir, fs, seed, reward_dir, pref_dir)
+                reward_dir, pref_dir, pref_eval_dir = (Path(history[-1][k]) for k in ("reward", "policy", "evaluation"))
+                metrics = read_json(reward_dir / "metrics.json")
             model = RewardModel.load(reward_dir)
             columns = spec.resolve(model.feature_names)
             pref, gt = (Trajectories.load(d / "rollouts.npz") for d in (pref_eval_dir, gt_eval_dir))
@@ -284,6 +315,8 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
                            "gt": str(gt_dir), "pref_eval": str(pref_eval_dir), "gt_eval": str(gt_eval_dir),
                            **({"discriminator": str(disc_dir)} if disc_dir else {})},
             })
+            if history:
+                rows[-1]["history"] = history
             log.info("%s seed %d: test acc %.3f, true PREF %.2f vs GT %.2f", fs, seed, rows[-1]["test_acc"],
                      rows[-1]["true_pref"], rows[-1]["true_gt"])
     groups = {fs: aggregate([r for r in rows if r["feature_set"] == fs]) for fs in cfg.feature_sets}

@@ -131,8 +131,29 @@ def train_policy(task: str, config: RLConfig, seed: int, out_dir: Path, reward_f
     return model, info
 
 
-def load_policy(path: Path, algo: str) -> BaseAlgorithm:
-    return ALGORITHMS[algo].load(Path(path), device="cpu")
+def load_policy(path: Path, algo: str, **kwargs) -> BaseAlgorithm:
+    """A saved SB3 model on the CPU; ``kwargs`` (e.g. ``env``) go to SB3's ``load``."""
+    return ALGORITHMS[algo].load(Path(path), device="cpu", **kwargs)
+
+
+def finetune_policy(path: Path, task: str, config: RLConfig, seed: int, out_dir: Path,
+                    reward_fn: RewardFn | None = None, columns=None, desc: str = "RL fine-tune") -> BaseAlgorithm:
+    """Continue training the policy saved at ``path`` for ``config.steps`` more steps, on a (new)
+    learned reward, and save it to ``out_dir/policy.zip``.
+
+    The timestep counter, networks and optimiser states carry on (SB3 rounds the steps up to whole
+    vector steps, PPO to whole rollouts of ``n_steps`` x ``n_envs``). SAC's replay buffer is not
+    saved with a policy, so it refills from empty: its old transitions would carry the old reward.
+    """
+    config = config.resolved()
+    venv = make_env(task, config.n_envs, seed, reward_fn, columns)
+    model = load_policy(path, config.algo, env=venv, tensorboard_log=str(Path(out_dir) / "tb"))
+    model.set_random_seed(seed)
+    with torch_threads():
+        model.learn(total_timesteps=config.steps, callback=_ProgressCallback(config.steps, desc), reset_num_timesteps=False)
+    model.save(Path(out_dir) / "policy.zip")
+    venv.close()
+    return model
 
 
 def policy_fn(model: BaseAlgorithm):

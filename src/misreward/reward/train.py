@@ -85,25 +85,28 @@ def evaluate(model: RewardModel, data: PreferenceSet) -> dict:
 
 
 def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[str],
-                 config: RewardConfig = RewardConfig(), seed: int = 0) -> tuple[RewardModel, dict]:
+                 config: RewardConfig = RewardConfig(), seed: int = 0,
+                 init: RewardModel | None = None) -> tuple[RewardModel, dict]:
     """Fit a reward model by Bradley-Terry with Adam + weight decay and early stopping on the
-    validation loss; returns the best-validation model and its metrics."""
+    validation loss; returns the best-validation model and its metrics.
+
+    :param init: fine-tune a copy of this model (its architecture, weights and input
+        standardisation; ``config.hidden`` and ``config.normalize`` are then unused) instead of
+        a freshly initialised one. ``init`` itself is left unchanged.
+    """
     with torch_threads():
-        return _train_reward(train, val, feature_names, config, seed)
+        return _train_reward(train, val, feature_names, config, seed, init)
 
 
-def _train_reward(train, val, feature_names, config, seed):
+def _train_reward(train, val, feature_names, config, seed, init):
     check(train.features.shape[2] == len(feature_names), f"{len(feature_names)} feature names for {train.features.shape[2]} feature columns")
     check(val.features.shape[2] == train.features.shape[2], "validation and training features have different widths")
+    if init is not None:
+        check(init.feature_names == list(feature_names),
+              f"the initial reward model reads features {init.feature_names} but the data has {list(feature_names)}")
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    mean = std = None
-    if config.normalize:
-        mask = np.arange(train.features.shape[1])[None, :] < train.lengths[:, None]
-        steps = train.features[mask]
-        mean, std = steps.mean(0), steps.std(0)
-        std = np.where(std > 1e-6, std, 1.0)  # constant features (e.g. Reacher's z offset) pass through
-    model = RewardModel(feature_names, config.hidden, mean, std)
+    model = copy.deepcopy(init) if init is not None else _fresh_model(train, feature_names, config)
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     labels = train.tensors()[3]
     n_pairs = len(labels)
@@ -136,3 +139,13 @@ def _train_reward(train, val, feature_names, config, seed):
                "epochs": epoch, "best_epoch": best_epoch, "seconds": time.time() - start,
                "n_train_pairs": n_pairs, "n_val_pairs": val_metrics["n_pairs"], "history": history}
     return model, metrics
+
+
+def _fresh_model(train: PreferenceSet, feature_names: list[str], config: RewardConfig) -> RewardModel:
+    mean = std = None
+    if config.normalize:
+        mask = np.arange(train.features.shape[1])[None, :] < train.lengths[:, None]
+        steps = train.features[mask]
+        mean, std = steps.mean(0), steps.std(0)
+        std = np.where(std > 1e-6, std, 1.0)  # constant features (e.g. Reacher's z offset) pass through
+    return RewardModel(feature_names, config.hidden, mean, std)

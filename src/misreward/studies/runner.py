@@ -116,6 +116,7 @@ def cell_row(cell: Cell, row: dict, diag: dict | None, seconds: float, run_dir: 
     out["seconds"] = float(seconds)
     out["run_dir"] = run_dir
     out["stages"] = json.dumps(row["stages"])
+    out["history"] = json.dumps(row.get("history", []))  # the online loop's rounds (iterations > 0)
     return out
 
 
