@@ -10,6 +10,7 @@ training that saves them), ``kl_penalty=λ>0`` trains PREF on r̂ − λ·logit 
 from __future__ import annotations
 
 import logging
+from copy import deepcopy
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -100,10 +101,15 @@ PRESETS = {
 }
 
 
-def preset(name: str, **overrides) -> PipelineConfig:
+def preset(name: str, task: str | None = None, **overrides) -> PipelineConfig:
+    """A preset's config; with ``task``, the task's own RL for that preset (``TaskSpec.rl_presets``)."""
     if name not in PRESETS:
         raise MisrewardError(f"unknown preset {name!r}; use one of {', '.join(PRESETS)}")
-    return replace(PRESETS[name], **overrides)
+    cfg = PRESETS[name]
+    if task is not None:
+        rl = tasks.get(task).rl_presets.get(name)
+        cfg = replace(cfg, task=task, **({"expert": RLConfig(**deepcopy(rl)), "rl": RLConfig(**deepcopy(rl))} if rl else {}))
+    return replace(cfg, **overrides)
 
 
 # -- stages ----------------------------------------------------------------------------------

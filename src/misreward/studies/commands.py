@@ -15,9 +15,7 @@ from misreward.reward.commands import parse_hidden
 
 
 def config_from_args(args) -> pipeline.PipelineConfig:
-    cfg = pipeline.preset(args.preset)
-    if args.task:
-        cfg = replace(cfg, task=args.task)
+    cfg = pipeline.preset(args.preset, task=args.task or None)
     if args.features:
         cfg = replace(cfg, feature_sets=tuple(s.strip() for s in args.features.split(",")))
     if args.size:
@@ -36,8 +34,9 @@ def config_from_args(args) -> pipeline.PipelineConfig:
         cfg = replace(cfg, kl_penalty=args.kl_penalty)
     for key, steps in (("rl", args.rl_steps), ("expert", args.expert_steps)):
         rl = getattr(cfg, key)
-        setattr_cfg = {key: RLConfig(args.algo or rl.algo, steps or rl.steps, rl.n_envs, rl.kwargs)}
-        cfg = replace(cfg, **setattr_cfg)
+        if args.algo and args.algo != rl.algo:  # the preset's envs and kwargs belong to its algorithm
+            rl = RLConfig(args.algo, rl.steps)
+        cfg = replace(cfg, **{key: replace(rl, steps=steps or rl.steps)})
     reward = cfg.reward
     if args.hidden is not None:
         reward = replace(reward, hidden=parse_hidden(args.hidden))

@@ -246,8 +246,12 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
     for name in overrides:
         check(name in FACTORS, f"unknown factor {name!r} in overrides; known factors: {', '.join(FACTORS)}")
     preset = getattr(study, "file_preset", None) or preset
-    cfg0 = base if base is not None else pipeline.preset(preset)
-    cfg0 = apply_base(cfg0, study.base) if study.base else cfg0
+
+    def config_for(task_name: str | None) -> PipelineConfig:  # the preset with the task's own RL
+        cfg = pipeline.preset(preset, task=task_name) if base is None else replace(base, task=task_name or base.task)
+        return apply_base(cfg, study.base) if study.base else cfg
+
+    cfg0 = config_for(None)
     seeds = seeds if seeds is not None else getattr(study, "file_seeds", None)
     seed_list = tuple(range(seeds)) if seeds is not None else cfg0.seeds
     check(len(seed_list) >= 1, f"--seeds must be >= 1; got {seeds}")
@@ -264,7 +268,7 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
         names = [n for n in _ORDER if n in factors]
         for values in itertools.product(*(factors[n] for n in names)):
             combo = dict(zip(names, values))
-            cfg = replace(cfg0, task=default_task)
+            cfg = config_for(combo.get("task", default_task))
             for n in names:
                 cfg = FACTORS[n](cfg, combo[n])
             tasks.get(cfg.task).resolve(cfg.feature_sets[0])  # unknown feature sets and teachers fail before any training
