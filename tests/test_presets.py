@@ -19,7 +19,7 @@ def test_preset_takes_the_tasks_rl_and_keeps_reacher_as_is():
 def test_table1_cells_use_each_tasks_rl():
     cells = build_cells(get_study("table1"), "quick")
     algos = {c.cfg.task: (c.cfg.rl.algo, c.cfg.expert.algo) for c in cells}
-    assert algos == {"reacher": ("sac", "sac"), "feeding": ("ppo", "ppo"), "itch_scratching": ("sac", "sac")}
+    assert algos == {"reacher": ("sac", "sac"), "feeding": ("ppo", "ppo"), "itch_scratching": ("ppo", "ppo")}
 
 
 def test_cli_algo_override_drops_the_other_algorithms_kwargs():

@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 
 from misreward.tasks.assistive import builder as b
-from misreward.tasks.assistive.base import CONTROL_DT, HORIZON, AssistiveEnv
+from misreward.tasks.assistive.base import CONTROL_DT, HORIZON, PAPER_PPO, AssistiveEnv
 from misreward.tasks.assistive.feeding import preferences
 from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, TaskSpec
 
@@ -208,5 +208,5 @@ SPEC = TaskSpec(
     "least 25 scratches. The scratch indicator is not a function of the paper's 42 features.",
     named_sets={"full": PAPER, "causal": PAPER_CAUSAL, "full_scratched": PAPER + ("scratched",),
                 "causal_scratched": PAPER_CAUSAL + ("scratched",)},
-    rl_presets={"quick": {"algo": "sac", "steps": 300_000}, "paper": {"algo": "sac", "steps": 300_000}},
+    rl_presets={"quick": PAPER_PPO, "paper": PAPER_PPO},
 )
