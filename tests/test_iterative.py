@@ -197,3 +197,8 @@ def test_iterative_study_runs_end_to_end(online, tmp_path):
     assert list(table["round"]) == [0, 1, 2]
     rounds_figure(df).savefig(tmp_path / "rounds.png")
     assert (tmp_path / "rounds.png").stat().st_size > 1000
+    from misreward.reports.html import render
+
+    render(root, tmp_path / "report", gifs=False)
+    assert 'study_iterative_rounds.png' in (tmp_path / "report" / "study_iterative.html").read_text()
+    assert (tmp_path / "report" / "media" / "study_iterative_rounds.png").stat().st_size > 1000

@@ -19,6 +19,7 @@ from misreward.artifacts import read_json
 from misreward.errors import MisrewardError, check
 from misreward.evaluation.table import COLUMNS, format_table
 from misreward.reports import figures
+from misreward.reports.rounds import rounds_figure
 from misreward.reports.rollouts import try_gif
 from misreward.studies import store
 from misreward.studies.aggregate import fmt_ci, summarize
@@ -210,6 +211,9 @@ def render_study(out: Path, study: str, report_dir: Path, media: Media, run_page
             [f"{r['misidentified'] * r['n_seeds']:.0f}/{r['n_seeds']}"] for _, r in s.iterrows()]
     body += ["<h2>Table 1 per cell group</h2>", table(heads, rows)]
     body += ["<h2>Figure</h2>"] + [img(f, study) for f in study_figure(s, manifest.get("figure", "bars"), study, media)]
+    if "history" in df and (df["history"].fillna("[]") != "[]").any():  # the online loop, round by round
+        body.append(img(figures.save(rounds_figure(df, study), media.dir / f"study_{slug(study)}_rounds.png"),
+                        "online rounds: mean over seeds per feature set"))
     body += ["<h2>EPIC and KL</h2><p>EPIC to the true reward on the reward-learning distribution (RewL) and on PREF "
              "rollouts (RL); symmetric KL between the two state-action distributions; pre-RL probe score.</p>",
              table(["group", "EPIC RewL", "EPIC RL", "sym. KL", "probe"],
