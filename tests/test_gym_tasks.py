@@ -108,8 +108,9 @@ def test_whole_pipeline_runs_on_the_gym_tasks(tmp_path, name, algo):
     from misreward.policy.algorithms import RLConfig
     from misreward.reward.train import RewardConfig
 
+    rl = RLConfig(algo, 1100, kwargs={"n_steps": 64, "batch_size": 64} if algo == "ppo" else {})  # PPO: 2048/env by default
     cfg = pipeline.preset("quick", task=name, size=8, n_val=4, n_test=4, eval_episodes=2, epsilons=(0.0, 1.0),
-                          expert=RLConfig(algo, 1100), rl=RLConfig(algo, 1100), reward=RewardConfig(max_epochs=3))
+                          expert=rl, rl=rl, reward=RewardConfig(max_epochs=3))
     rows = pipeline.run(cfg, tmp_path, name)["rows"]
     assert [r["feature_set"] for r in rows] == ["full", "causal"]
     for r in rows:
