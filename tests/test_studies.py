@@ -71,6 +71,8 @@ def test_bad_studies_fail_with_one_line(tmp_path):
         assert "\n" not in str(e.value), name
     assert cli.main(["study", str(tmp_path / "factor.json"), "--workers", "0", "--out", str(tmp_path)]) == 2
     assert cli.main(["study", "noise", "--factor", "teacher=bogus", "--workers", "0", "--out", str(tmp_path)]) == 2
+    with pytest.raises(MisrewardError, match="does not cross rl_steps"):  # not silently ignored
+        build_cells(STUDIES["table1"], "paper", task="reacher", overrides={"rl_steps": [120000]})
 
 
 def test_bootstrap_and_iqm():

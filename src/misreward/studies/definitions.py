@@ -245,6 +245,10 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
     overrides = overrides or {}
     for name in overrides:
         check(name in FACTORS, f"unknown factor {name!r} in overrides; known factors: {', '.join(FACTORS)}")
+    # An override of a factor no block crosses would be silently ignored: say so instead.
+    uncrossed = set(overrides) - {k for b in study.blocks for k in b.factors} - {"feature_set"}
+    check(not uncrossed, f"study {study.name} does not cross {', '.join(sorted(uncrossed))}: --factor only replaces "
+          "the values of factors the study crosses; set other values in a JSON study's 'base'")
     preset = getattr(study, "file_preset", None) or preset
 
     def config_for(task_name: str | None) -> PipelineConfig:  # the preset with the task's own RL
