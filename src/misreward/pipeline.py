@@ -215,14 +215,19 @@ def discriminator_stage(root: Path, dataset_dir: Path, rollouts_dir: Path, seed:
     return run_stage(root, "discriminators", config, build)
 
 
+def penalty_discriminator(root: Path, cfg: PipelineConfig, dataset_dir: Path, pref_dir: Path, seed: int) -> Path:
+    """The discriminator stage of the KL penalty: the reward-learning data vs ``pref_dir``'s rollouts."""
+    rollouts_dir = evaluation_stage(root, cfg.task, pref_dir, cfg.eval_episodes, seed)
+    return discriminator_stage(root, dataset_dir, rollouts_dir, seed)
+
+
 def kl_penalized(root: Path, cfg: PipelineConfig, dataset_dir: Path, reward_dir: Path, pref_dir: Path,
                  seed: int) -> tuple[Path, Path | None]:
     """(PREF policy, discriminator stage) for ``cfg.kl_penalty``: ``pref_dir`` itself for λ = 0; for
     λ > 0 a policy on r̂ − λ·logit_D, D trained on the evaluation rollouts of ``pref_dir``."""
     if not cfg.kl_penalty:
         return pref_dir, None
-    rollouts_dir = evaluation_stage(root, cfg.task, pref_dir, cfg.eval_episodes, seed)
-    disc_dir = discriminator_stage(root, dataset_dir, rollouts_dir, seed)
+    disc_dir = penalty_discriminator(root, cfg, dataset_dir, pref_dir, seed)
     return policy_stage(root, cfg.task, cfg.rl, seed, reward_dir, kl_penalty=cfg.kl_penalty, discriminator_dir=disc_dir), disc_dir
 
 

@@ -64,8 +64,7 @@ def _penalty_base_job(cfg_dict: dict, out: str) -> dict:
     dataset_dir = pipeline.dataset_stage(stages, cfg, expert_dir, seed)
     reward_dir = pipeline.reward_stage(stages, cfg, dataset_dir, cfg.feature_sets[0], seed)
     pref_dir = pipeline.policy_stage(stages, cfg.task, cfg.rl, seed, reward_dir)
-    rollouts_dir = pipeline.evaluation_stage(stages, cfg.task, pref_dir, cfg.eval_episodes, seed)
-    return {"discriminator": str(pipeline.discriminator_stage(stages, dataset_dir, rollouts_dir, seed))}
+    return {"discriminator": str(pipeline.penalty_discriminator(stages, cfg, dataset_dir, pref_dir, seed))}
 
 
 def _cell_job(cell_dict: dict, out: str, diagnostics: dict | None) -> dict:
