@@ -10,6 +10,7 @@ training that saves them), ``kl_penalty=λ>0`` trains PREF on r̂ − λ·logit 
 from __future__ import annotations
 
 import logging
+import shutil
 from copy import deepcopy
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from misreward import tasks, teachers
-from misreward.artifacts import read_json, run_stage, write_json
+from misreward.artifacts import read_json, run_stage, stage_dir, write_json
 from misreward.data.pairs import all_pairs, size_to_count
 from misreward.data.checkpoints import checkpoint_rollouts
 from misreward.data.rollouts import noise_injection
@@ -120,11 +121,13 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
     ``checkpoints``: also save that many snapshots over training (see ``train_policy``).
     ``kl_penalty`` λ > 0 with ``discriminator_dir``: PREF on r̂ − λ·logit_D (``PenalizedReward``).
     Either adds keys to the stage's config only when used, so default stages keep their hashes.
+    ``rl.chunk_steps`` trains in pieces kept beside the stage until it is done (``.HASH.pieces``):
+    a rerun after an interruption goes on from the last finished piece.
     """
     rl = rl.resolved()
     check(kl_penalty == 0 or (reward_dir is not None and discriminator_dir is not None),
           "a KL-penalised policy needs a learned reward and a discriminator stage")
-    config = {"task": task, "rl": rl, "seed": seed, "reward": reward_dir.name if reward_dir else None}
+    config = {"task": task, "rl": rl.record(), "seed": seed, "reward": reward_dir.name if reward_dir else None}
     if checkpoints:
         config["checkpoints"] = int(checkpoints)
     if kl_penalty:
@@ -140,10 +143,17 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
                 reward_fn = PenalizedReward(model, columns, Discriminator.load(discriminator_dir), kl_penalty)
                 columns = np.arange(spec.dim)
         desc = f"RL {'PREF' if reward_dir else 'GT'}{f' λ={kl_penalty:g}' if kl_penalty else ''} ({rl.algo}, seed {seed})"
-        _, info = train_policy(task, rl, seed, out, reward_fn, columns, desc=desc, checkpoints=checkpoints)
+        _, info = train_policy(task, rl, seed, out, reward_fn, columns, desc=desc, checkpoints=checkpoints,
+                               pieces_dir=pieces_dir)
+        if pieces_dir.exists():  # the stage keeps its pieces: the policy after each chunk of training
+            shutil.copytree(pieces_dir, out / "pieces")
         write_json(out / "metrics.json", info)
 
-    return run_stage(root, "policies", config, build)
+    final = stage_dir(root, "policies", config)
+    pieces_dir = final.parent / f".{final.name}.pieces"
+    done = run_stage(root, "policies", config, build)
+    shutil.rmtree(pieces_dir, ignore_errors=True)
+    return done
 
 
 def stage_policy(policy_dir: Path, file: str = "policy.zip"):

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
@@ -13,6 +15,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from misreward import tasks
+from misreward.artifacts import write_json
 from misreward.errors import MisrewardError, check
 from misreward.policy.wrappers import LearnedRewardVecEnv, RewardFn
 from misreward.progress import Progress
@@ -31,13 +34,31 @@ class RLConfig:
     steps: int = 120_000
     n_envs: int | None = None  # None: the algorithm's default above
     kwargs: dict = field(default_factory=dict)  # passed to the SB3 constructor (e.g. learning_rate)
+    # > 0: train in resumable pieces of this many steps (see ``train_policy``); 0: in one piece.
+    chunk_steps: int = 0
 
     def resolved(self) -> "RLConfig":
         algo = self.algo.lower()
         if algo not in ALGORITHMS:
             raise MisrewardError(f"unknown RL algorithm {self.algo!r}; use one of {', '.join(ALGORITHMS)}")
+        check(int(self.chunk_steps) == self.chunk_steps >= 0, f"chunk_steps must be an integer >= 0; got {self.chunk_steps}")
         kwargs = {**DEFAULT_KWARGS[algo], **self.kwargs}
-        return RLConfig(algo, int(self.steps), self.n_envs or DEFAULT_N_ENVS[algo], kwargs)
+        return RLConfig(algo, int(self.steps), self.n_envs or DEFAULT_N_ENVS[algo], kwargs, int(self.chunk_steps))
+
+    def pieces(self) -> list[int]:
+        """The steps of each piece of training: ``chunk_steps`` each, the last one the remainder."""
+        if not self.chunk_steps or self.chunk_steps >= self.steps:
+            return [int(self.steps)]
+        n = -(-self.steps // self.chunk_steps)
+        return [self.chunk_steps] * (n - 1) + [self.steps - self.chunk_steps * (n - 1)]
+
+    def record(self) -> dict:
+        """The fields that determine the trained policy, as a stage records them: ``chunk_steps``
+        only where it splits training, so the stages of one-piece configs keep their hashes."""
+        d = asdict(self)
+        if len(self.pieces()) == 1:
+            d.pop("chunk_steps")
+        return d
 
 
 class _ProgressCallback(BaseCallback):
@@ -105,21 +126,35 @@ def make_env(task: str, n_envs: int, seed: int, reward_fn: RewardFn | None = Non
 
 
 def train_policy(task: str, config: RLConfig, seed: int, out_dir: Path, reward_fn: RewardFn | None = None,
-                 columns=None, desc: str = "RL", checkpoints: int = 0) -> tuple[BaseAlgorithm, dict]:
+                 columns=None, desc: str = "RL", checkpoints: int = 0,
+                 pieces_dir: Path | None = None) -> tuple[BaseAlgorithm, dict]:
     """Train a policy with SB3 and save it to ``out_dir/policy.zip``; TensorBoard logs go to
     ``out_dir/tb`` (``rollout/ep_rew_mean`` there is the environment's true return).
     ``checkpoints`` >= 2 also saves that many snapshots to ``out_dir/checkpoints`` (listed in the
-    returned info), evenly spaced from the initial policy to the final one."""
+    returned info), evenly spaced from the initial policy to the final one.
+
+    With ``config.chunk_steps``, training runs in pieces, each saved atomically to ``pieces_dir``
+    (default ``out_dir/pieces``) as it finishes; a call that finds pieces there goes on from the
+    last one, so a run killed after hours loses at most one piece. Every piece after the first
+    continues the previous piece's file exactly as ``finetune_policy`` does (fresh envs, reseeded
+    with ``seed``), whether or not the run was interrupted, so a resumed run equals an unbroken
+    one. For SAC each piece refills its replay buffer from empty (it is not saved with a policy).
+    """
     config = config.resolved()
     check(checkpoints == 0 or 2 <= checkpoints <= config.steps, f"checkpoints must be 0 or 2..{config.steps}; got {checkpoints}")
+    pieces = config.pieces()
+    check(not (checkpoints and len(pieces) > 1), "checkpoints need training in one piece; set chunk_steps to 0")
     check_compatible(task, config.algo)
+    if len(pieces) > 1:
+        return _train_in_pieces(task, config, seed, Path(out_dir), reward_fn, columns, desc,
+                                Path(pieces_dir or Path(out_dir) / "pieces"))
+    start = time.time()
     venv = make_env(task, config.n_envs, seed, reward_fn, columns)
     algo = ALGORITHMS[config.algo]
     model = algo("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(Path(out_dir) / "tb"), **config.kwargs)
     callbacks = [_ProgressCallback(config.steps, desc)]
     if checkpoints:
         callbacks.append(_CheckpointCallback(config.steps, checkpoints, Path(out_dir) / "checkpoints"))
-    start = time.time()
     with torch_threads():
         model.learn(total_timesteps=config.steps, callback=callbacks)
     seconds = time.time() - start
@@ -129,6 +164,39 @@ def train_policy(task: str, config: RLConfig, seed: int, out_dir: Path, reward_f
     if checkpoints:
         info["checkpoints"] = callbacks[1].saved
     return model, info
+
+
+def _piece_file(pieces_dir: Path, k: int) -> Path:
+    return pieces_dir / f"piece_{k:03d}.zip"
+
+
+def _train_in_pieces(task, config: RLConfig, seed, out_dir: Path, reward_fn, columns, desc, pieces_dir: Path):
+    pieces = config.pieces()
+    pieces_dir.mkdir(parents=True, exist_ok=True)
+    log = pieces_dir / "pieces.json"
+    done = []  # the finished pieces: a prefix of them, each with its file
+    for k, record in enumerate(json.loads(log.read_text()) if log.exists() else []):
+        if k >= len(pieces) or not _piece_file(pieces_dir, k).exists():
+            break
+        done.append(record)
+    for k in range(len(done), len(pieces)):
+        start, label = time.time(), f"{desc} piece {k + 1}/{len(pieces)}"
+        piece = RLConfig(config.algo, pieces[k], config.n_envs, config.kwargs)
+        if k == 0:
+            model, _ = train_policy(task, piece, seed, out_dir, reward_fn, columns, desc=label)
+        else:
+            model = finetune_policy(_piece_file(pieces_dir, k - 1), task, piece, seed, out_dir, reward_fn, columns, desc=label)
+        tmp = pieces_dir / f".piece_{k:03d}.tmp.zip"
+        model.save(tmp)
+        os.replace(tmp, _piece_file(pieces_dir, k))
+        done.append({"steps": pieces[k], "num_timesteps": int(model.num_timesteps), "seconds": time.time() - start})
+        write_json(log, done)
+    model = load_policy(_piece_file(pieces_dir, len(pieces) - 1), config.algo)
+    model.save(out_dir / "policy.zip")
+    known = [p.get("seconds") for p in done]
+    seconds = sum(known) if all(s is not None for s in known) else None
+    return model, {"seconds": seconds, "steps_per_second": config.steps / seconds if seconds else None,
+                   "config": config, "pieces": done}
 
 
 def load_policy(path: Path, algo: str, **kwargs) -> BaseAlgorithm:

@@ -35,7 +35,7 @@ def config_from_args(args) -> pipeline.PipelineConfig:
     for key, steps in (("rl", args.rl_steps), ("expert", args.expert_steps)):
         rl = getattr(cfg, key)
         if args.algo and args.algo != rl.algo:  # the preset's envs and kwargs belong to its algorithm
-            rl = RLConfig(args.algo, rl.steps)
+            rl = RLConfig(args.algo, rl.steps, chunk_steps=rl.chunk_steps)
         cfg = replace(cfg, **{key: replace(rl, steps=steps or rl.steps)})
     reward = cfg.reward
     if args.hidden is not None:

@@ -40,7 +40,8 @@ NOMINAL_Q = np.array([-0.15, -1.19, -0.26, 2.2, 0.9, 1.16, -0.5])
 ARM_NOISE = 0.05
 KP, DAMPING = 400.0, 20.0  # near-critically damped servos: the tip follows a 0.5 rad/step scratch circle
 
-ITCH_PPO = {**PAPER_PPO, "steps": 4_000_000}
+# In resumable 1M pieces: a 4M run takes hours on 2 cores and must survive an interruption.
+ITCH_PPO = {**PAPER_PPO, "steps": 4_000_000, "chunk_steps": 1_000_000}
 
 FEATURES = (
     Feature("tool_pos", 3, CAUSAL),
@@ -211,6 +212,6 @@ SPEC = TaskSpec(
     named_sets={"full": PAPER, "causal": PAPER_CAUSAL, "full_scratched": PAPER + ("scratched",),
                 "causal_scratched": PAPER_CAUSAL + ("scratched",)},
     # The paper's PPO, but 4M steps: at 1M our look-alike's expert hovers without scratching
-    # (success 0.00); trained on to 4M in 1M chunks it reaches 0.88 (docs/results.md).
+    # (success 0.00); trained on to 4M in 1M pieces it reaches 0.88 (docs/results.md).
     rl_presets={"quick": ITCH_PPO, "paper": ITCH_PPO},
 )
