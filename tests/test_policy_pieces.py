@@ -2,6 +2,9 @@
 last piece goes on from the pieces it finished and ends with the same policy as an unbroken run."""
 
 import shutil
+import subprocess
+import sys
+import time
 
 import pytest
 import torch
@@ -9,14 +12,17 @@ import torch
 from misreward import pipeline
 from misreward.artifacts import read_json
 from misreward.errors import MisrewardError
-from misreward.policy.algorithms import RLConfig, load_policy, train_policy
+from misreward.policy.algorithms import RLConfig, finetune_policy, load_policy, train_policy
 
 PPO = {"n_steps": 32, "batch_size": 32, "n_epochs": 1}
 RL = RLConfig("ppo", 192, n_envs=2, kwargs=PPO, chunk_steps=64)  # three pieces of one rollout each
 
 
-def _params(path):
-    return torch.cat([t.flatten() for t in load_policy(path, "ppo").policy.parameters()])
+SAC = RLConfig("sac", 900, n_envs=2, kwargs={"learning_starts": 100}, chunk_steps=300)
+
+
+def _params(path, algo="ppo"):
+    return torch.cat([t.flatten() for t in load_policy(path, algo).policy.parameters()])
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +54,36 @@ def test_interrupted_run_resumes_from_its_last_piece_and_matches_an_unbroken_one
     again = pipeline.policy_stage(root, "reacher", RL, 0)
     assert again == done and (again / "pieces" / "piece_000.zip").stat().st_mtime_ns == first
     assert torch.equal(_params(again / "policy.zip"), final)
+
+
+def test_sac_run_killed_mid_way_resumes_with_its_replay_buffer(tmp_path):
+    """A real SIGKILL during the second of three SAC pieces; the rerun trains only what is left."""
+    unbroken = pipeline.policy_stage(tmp_path / "unbroken", "reacher", SAC, 0)
+    assert not list((unbroken / "pieces").glob("*.pkl"))  # the stage keeps policies, not buffers
+    root = tmp_path / "killed"
+    code = f"from misreward import pipeline; from misreward.policy.algorithms import RLConfig; " \
+           f"pipeline.policy_stage({str(root)!r}, 'reacher', RLConfig('sac', 900, 2, {{'learning_starts': 100}}, 300), 0)"
+    job = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.DEVNULL)
+    pieces = root / "policies" / f".{unbroken.name}.pieces"
+    deadline = time.time() + 120
+    while not (pieces / "piece_000.zip").exists() and time.time() < deadline and job.poll() is None:
+        time.sleep(0.02)
+    job.kill()
+    job.wait()
+    assert (pieces / "replay_buffer_000.pkl").exists() and not (root / "policies" / unbroken.name).exists()
+    first = (pieces / "piece_000.zip").stat().st_mtime_ns
+    again = pipeline.policy_stage(root, "reacher", SAC, 0)
+    assert (again / "pieces" / "piece_000.zip").stat().st_mtime_ns == first
+    assert torch.equal(_params(again / "policy.zip", "sac"), _params(unbroken / "policy.zip", "sac"))
+
+
+def test_finetune_carries_a_saved_replay_buffer_on(tmp_path):
+    model, _ = train_policy("reacher", RLConfig("sac", 200, 2, {"learning_starts": 100}), 0, tmp_path)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    kept = finetune_policy(tmp_path / "policy.zip", "reacher", RLConfig("sac", 200, 2), 0, tmp_path,
+                           replay_buffer=tmp_path / "buffer.pkl")
+    fresh = finetune_policy(tmp_path / "policy.zip", "reacher", RLConfig("sac", 200, 2), 0, tmp_path)
+    assert kept.replay_buffer.pos * 2 == 400 and fresh.replay_buffer.pos * 2 == 200
 
 
 def test_one_piece_configs_keep_their_stage_hashes(tmp_path):

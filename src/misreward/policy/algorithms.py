@@ -138,7 +138,7 @@ def train_policy(task: str, config: RLConfig, seed: int, out_dir: Path, reward_f
     last one, so a run killed after hours loses at most one piece. Every piece after the first
     continues the previous piece's file exactly as ``finetune_policy`` does (fresh envs, reseeded
     with ``seed``), whether or not the run was interrupted, so a resumed run equals an unbroken
-    one. For SAC each piece refills its replay buffer from empty (it is not saved with a policy).
+    one. An off-policy algorithm's (SAC's) replay buffer is kept beside the pieces and carried on.
     """
     config = config.resolved()
     check(checkpoints == 0 or 2 <= checkpoints <= config.steps, f"checkpoints must be 0 or 2..{config.steps}; got {checkpoints}")
@@ -170,6 +170,10 @@ def _piece_file(pieces_dir: Path, k: int) -> Path:
     return pieces_dir / f"piece_{k:03d}.zip"
 
 
+def _buffer_file(pieces_dir: Path, k: int) -> Path:
+    return pieces_dir / f"replay_buffer_{k:03d}.pkl"
+
+
 def _train_in_pieces(task, config: RLConfig, seed, out_dir: Path, reward_fn, columns, desc, pieces_dir: Path):
     pieces = config.pieces()
     pieces_dir.mkdir(parents=True, exist_ok=True)
@@ -185,12 +189,20 @@ def _train_in_pieces(task, config: RLConfig, seed, out_dir: Path, reward_fn, col
         if k == 0:
             model, _ = train_policy(task, piece, seed, out_dir, reward_fn, columns, desc=label)
         else:
-            model = finetune_policy(_piece_file(pieces_dir, k - 1), task, piece, seed, out_dir, reward_fn, columns, desc=label)
+            previous = _buffer_file(pieces_dir, k - 1)
+            model = finetune_policy(_piece_file(pieces_dir, k - 1), task, piece, seed, out_dir, reward_fn, columns,
+                                    desc=label, replay_buffer=previous if previous.exists() else None)
+        if getattr(model, "replay_buffer", None) is not None:  # written before its piece: no piece lacks its buffer
+            tmp = pieces_dir / f".buffer_{k:03d}.tmp.pkl"
+            model.save_replay_buffer(tmp)
+            os.replace(tmp, _buffer_file(pieces_dir, k))
         tmp = pieces_dir / f".piece_{k:03d}.tmp.zip"
         model.save(tmp)
         os.replace(tmp, _piece_file(pieces_dir, k))
         done.append({"steps": pieces[k], "num_timesteps": int(model.num_timesteps), "seconds": time.time() - start})
         write_json(log, done)
+        _buffer_file(pieces_dir, k - 1).unlink(missing_ok=True)
+    _buffer_file(pieces_dir, len(pieces) - 1).unlink(missing_ok=True)  # only a next piece would need it
     model = load_policy(_piece_file(pieces_dir, len(pieces) - 1), config.algo)
     model.save(out_dir / "policy.zip")
     known = [p.get("seconds") for p in done]
@@ -205,17 +217,21 @@ def load_policy(path: Path, algo: str, **kwargs) -> BaseAlgorithm:
 
 
 def finetune_policy(path: Path, task: str, config: RLConfig, seed: int, out_dir: Path,
-                    reward_fn: RewardFn | None = None, columns=None, desc: str = "RL fine-tune") -> BaseAlgorithm:
+                    reward_fn: RewardFn | None = None, columns=None, desc: str = "RL fine-tune",
+                    replay_buffer: Path | None = None) -> BaseAlgorithm:
     """Continue training the policy saved at ``path`` for ``config.steps`` more steps, on a (new)
     learned reward, and save it to ``out_dir/policy.zip``.
 
     The timestep counter, networks and optimiser states carry on (SB3 rounds the steps up to whole
     vector steps, PPO to whole rollouts of ``n_steps`` x ``n_envs``). SAC's replay buffer is not
-    saved with a policy, so it refills from empty: its old transitions would carry the old reward.
+    saved with a policy, so it refills from empty (its old transitions would carry the old
+    reward) unless ``replay_buffer`` names a saved one: the same training going on.
     """
     config = config.resolved()
     venv = make_env(task, config.n_envs, seed, reward_fn, columns)
     model = load_policy(path, config.algo, env=venv, tensorboard_log=str(Path(out_dir) / "tb"))
+    if replay_buffer is not None:
+        model.load_replay_buffer(replay_buffer)
     model.set_random_seed(seed)
     with torch_threads():
         model.learn(total_timesteps=config.steps, callback=_ProgressCallback(config.steps, desc), reset_num_timesteps=False)
