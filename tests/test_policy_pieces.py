@@ -5,12 +5,13 @@ import shutil
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import pytest
 import torch
 
 from misreward import pipeline
-from misreward.artifacts import read_json
+from misreward.artifacts import config_hash, read_json, to_jsonable
 from misreward.errors import MisrewardError
 from misreward.policy.algorithms import RLConfig, finetune_policy, load_policy, train_policy
 
@@ -90,6 +91,11 @@ def test_one_piece_configs_keep_their_stage_hashes(tmp_path):
     plain = RLConfig("ppo", 64, n_envs=2, kwargs=PPO)
     assert RLConfig("ppo", 64, 2, PPO, chunk_steps=64).record() == plain.record() == RLConfig("ppo", 64, 2, PPO, 100).record()
     assert "chunk_steps" not in plain.record() and RL.record()["chunk_steps"] == 64
+    # Hashed as before the field existed, also inside a whole pipeline config (study cells' keys).
+    before = {"algo": "ppo", "steps": 64, "n_envs": 2, "kwargs": PPO}
+    assert config_hash({"rl": plain}) == config_hash({"rl": before})
+    cfg = pipeline.preset("quick", rl=plain)
+    assert to_jsonable(cfg)["rl"] == before and to_jsonable(replace(cfg, rl=RL))["rl"]["chunk_steps"] == 64
     assert RLConfig("ppo", 250, chunk_steps=100).pieces() == [100, 100, 50]
 
 

@@ -9,7 +9,7 @@ import json
 import os
 import shutil
 import tempfile
-from dataclasses import asdict, is_dataclass
+from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -18,8 +18,10 @@ DONE_FILE = "DONE"
 
 
 def to_jsonable(obj: Any) -> Any:
-    if is_dataclass(obj):
-        return to_jsonable(asdict(obj))
+    """JSON-ready data; a dataclass with a ``record()`` method is written (and hashed) as it says."""
+    if is_dataclass(obj) and not isinstance(obj, type):
+        record = getattr(obj, "record", None)
+        return to_jsonable(record() if callable(record) else {f.name: getattr(obj, f.name) for f in fields(obj)})
     if isinstance(obj, dict):
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

@@ -128,7 +128,7 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
     rl = rl.resolved()
     check(kl_penalty == 0 or (reward_dir is not None and discriminator_dir is not None),
           "a KL-penalised policy needs a learned reward and a discriminator stage")
-    config = {"task": task, "rl": rl.record(), "seed": seed, "reward": reward_dir.name if reward_dir else None}
+    config = {"task": task, "rl": rl, "seed": seed, "reward": reward_dir.name if reward_dir else None}
     if checkpoints:
         config["checkpoints"] = int(checkpoints)
     if kl_penalty:

@@ -53,8 +53,8 @@ class RLConfig:
         return [self.chunk_steps] * (n - 1) + [self.steps - self.chunk_steps * (n - 1)]
 
     def record(self) -> dict:
-        """The fields that determine the trained policy, as a stage records them: ``chunk_steps``
-        only where it splits training, so the stages of one-piece configs keep their hashes."""
+        """The fields that determine the trained policy, as stages and results record (and hash)
+        them: ``chunk_steps`` only where it splits training, so one-piece configs keep their hashes."""
         d = asdict(self)
         if len(self.pieces()) == 1:
             d.pop("chunk_steps")
