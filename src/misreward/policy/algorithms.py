@@ -198,9 +198,10 @@ def _train_in_pieces(task, config: RLConfig, seed, out_dir: Path, reward_fn, col
             os.replace(tmp, _buffer_file(pieces_dir, k))
         tmp = pieces_dir / f".piece_{k:03d}.tmp.zip"
         model.save(tmp)
-        os.replace(tmp, _piece_file(pieces_dir, k))
+        # The record goes first, so every piece file has one; a record without its file is redone.
         done.append({"steps": pieces[k], "num_timesteps": int(model.num_timesteps), "seconds": time.time() - start})
         write_json(log, done)
+        os.replace(tmp, _piece_file(pieces_dir, k))
         _buffer_file(pieces_dir, k - 1).unlink(missing_ok=True)
     _buffer_file(pieces_dir, len(pieces) - 1).unlink(missing_ok=True)  # only a next piece would need it
     model = load_policy(_piece_file(pieces_dir, len(pieces) - 1), config.algo)
