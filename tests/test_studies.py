@@ -18,6 +18,7 @@ from misreward.reward.train import RewardConfig
 from misreward.studies import (STUDIES, bootstrap_ci, build_cells, get_study, iqm, load_results, run_study, summarize,
                                summary)
 from misreward.studies import store
+from misreward.studies.plan import plan_configs
 
 TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=4, expert=RLConfig("sac", 1500), rl=RLConfig("sac", 1500),
             reward=RewardConfig(max_epochs=5))
@@ -113,6 +114,35 @@ def test_distractors_study_runs_and_shares_stages(root):
 
     again = run_study("distractors", root, base=tiny(), workers=0, overrides={"size": [12], "distractors_kept": [0, 8]})
     assert sorted(again.skipped) == sorted(res.finished) and not again.finished
+
+
+def test_plan_counts_shared_stages_once_and_sees_the_cache(root, tmp_path, capsys):
+    cells = build_cells(STUDIES["distractors"], base=tiny(), overrides={"size": [12], "distractors_kept": [0, 8]})
+    configs = [c.cfg for c in cells]
+    # 4 cells; k = 8 is `full` and k = 0 is `causal`, and the expert is also GT: 3 policies, 2 rewards.
+    fresh = plan_configs(tmp_path / "stages", configs)
+    assert len(fresh.policies) == 3 and len(fresh.rewards) == 2 and not any(fresh.rewards.values())
+    assert sorted(p.role for p in fresh.policies.values()) == ["PREF", "PREF", "expert"]
+    assert fresh.steps_left() == {("reacher", "sac"): 3 * 1500}
+    expert = next(p for p in fresh.policies.values() if p.role == "expert")
+    pieces = expert.directory.parent / f".{expert.directory.name}.pieces"
+    pieces.mkdir(parents=True)
+    (pieces / "pieces.json").write_text(json.dumps([{"steps": 500, "num_timesteps": 500, "seconds": 1.0}]))
+    partly = plan_configs(tmp_path / "stages", configs)
+    assert partly.steps_left() == {("reacher", "sac"): 3 * 1500 - 500}
+    assert "(1 partly)" in partly.lines(tmp_path / "stages")[0]
+    # The distractors test above trained exactly these stages under root.
+    cached = plan_configs(root / "stages", configs)
+    assert all(p.done for p in cached.policies.values()) and all(cached.rewards.values())
+    assert cached.steps_left() == {} and set(cached.policies) == set(fresh.policies)
+    # The CLI on a JSON study: the same plan, and the measured speed of this cache's policies.
+    spec = tmp_path / "mine.json"
+    spec.write_text(json.dumps({"name": "mine", "seeds": 1, "base": TINY_JSON, "factors": {"feature_set": ["full", "causal", "causal+vel_0"]}}))
+    assert cli.main(["study", str(spec), "--plan", "--out", str(root), "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "3 cells, 0 finished before, 3 to run" in out and "to train: 1 PREF" in out
+    assert "4 RL policies: 3 trained, 1 to train" in out and "3 reward models: 2 trained" in out
+    assert "1,500 env steps left" in out and "core-hours at" in out and "median of 3 finished sac reacher" in out
 
 
 def test_noise_and_table1_studies_in_one_store(root):

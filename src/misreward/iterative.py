@@ -37,6 +37,15 @@ log = logging.getLogger("misreward")
 ROUND_SEED = 1_000_000
 
 
+def round_config(cfg: pipeline.PipelineConfig, feature_set: str, seed: int, k: int, previous_reward: str,
+                 previous_policy: str) -> dict:
+    """Round ``k``'s stage config, keyed by the previous round's (or the offline) stage names."""
+    steps = cfg.online.round_steps(cfg.rl.steps)  # the round's RL budget goes in its "rl" config
+    return {"previous_reward": previous_reward, "previous_policy": previous_policy, "round": k, "task": cfg.task,
+            "features": feature_set, "teacher": cfg.teacher, "seed": seed, "rollouts": cfg.online.rollouts,
+            "reward": replace(cfg.reward, max_epochs=cfg.online.reward_epochs), "rl": replace(cfg.rl.resolved(), steps=steps)}
+
+
 def run_rounds(stages: Path, cfg: pipeline.PipelineConfig, dataset_dir: Path, feature_set: str, seed: int,
                reward_dir: Path, pref_dir: Path) -> list[dict]:
     """Run (or reuse) rounds 1..``cfg.iterations`` after the offline reward and PREF policy.
@@ -45,13 +54,10 @@ def run_rounds(stages: Path, cfg: pipeline.PipelineConfig, dataset_dir: Path, fe
         ``evaluation`` directories, the reward's train / val / test accuracy, its number of
         training pairs, and the policy's true return, success and learned return.
     """
-    steps = cfg.online.round_steps(cfg.rl.steps)  # the round's RL budget goes in its "rl" config
     rounds: list[Path] = []
     reward, policy = reward_dir, pref_dir
     for k in range(1, cfg.iterations + 1):
-        config = {"previous_reward": reward.name, "previous_policy": policy.name, "round": k, "task": cfg.task,
-                  "features": feature_set, "teacher": cfg.teacher, "seed": seed, "rollouts": cfg.online.rollouts,
-                  "reward": replace(cfg.reward, max_epochs=cfg.online.reward_epochs), "rl": replace(cfg.rl.resolved(), steps=steps)}
+        config = round_config(cfg, feature_set, seed, k, reward.name, policy.name)
         build = partial(_round, cfg=cfg, dataset_dir=dataset_dir, feature_set=feature_set, seed=seed, k=k,
                         done=list(rounds), reward_dir=reward, policy_dir=policy, config=config)
         reward = policy = run_stage(stages, "rounds", config, build)

@@ -115,6 +115,41 @@ def preset(name: str, task: str | None = None, **overrides) -> PipelineConfig:
 
 
 # -- stages ----------------------------------------------------------------------------------
+# Each stage's config (hence its directory name) comes from a pure function of the names of the
+# stages it builds on, so a plan can say which stages a run needs before anything runs.
+def policy_config(task: str, rl: RLConfig, seed: int, reward: str | None = None, checkpoints: int = 0,
+                  kl_penalty: float = 0.0, discriminator: str | None = None) -> dict:
+    """A policy stage's config; ``reward`` and ``discriminator`` are stage names (directory names)."""
+    config = {"task": task, "rl": rl.resolved(), "seed": seed, "reward": reward}
+    if checkpoints:
+        config["checkpoints"] = int(checkpoints)
+    if kl_penalty:
+        config.update(kl_penalty=float(kl_penalty), discriminator=discriminator)
+    return config
+
+
+def evaluation_config(policy: str, n_episodes: int, seed: int) -> dict:
+    return {"policy": policy, "n_episodes": n_episodes, "seed": seed}
+
+
+def dataset_config(cfg: "PipelineConfig", expert: str, seed: int, checkpoints: str | None = None) -> dict:
+    counts = {"train": size_to_count(cfg.size), "val": cfg.n_val, "test": cfg.n_test}
+    config = {"task": cfg.task, "expert": expert, "epsilons": cfg.epsilons, "counts": counts, "seed": seed}
+    if checkpoints is not None:
+        config.update(source="checkpoints", checkpoints=checkpoints)
+    return config
+
+
+def discriminator_config(dataset: str, rollouts: str, seed: int) -> dict:
+    return {"dataset": dataset, "rollouts": rollouts, "trajectories": DISCRIMINATOR_TRAJECTORIES, "seed": seed}
+
+
+def reward_config(cfg: "PipelineConfig", dataset: str, feature_set: str, seed: int) -> dict:
+    spec = tasks.get(cfg.task)
+    names = [spec.columns[i] for i in spec.resolve(feature_set)]
+    return {"dataset": dataset, "features": names, "reward": cfg.reward, "teacher": cfg.teacher, "seed": seed}
+
+
 def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Path | None = None,
                  checkpoints: int = 0, kl_penalty: float = 0.0, discriminator_dir: Path | None = None) -> Path:
     """A policy trained on the true reward (``reward_dir`` None: GT / expert) or a learned one (PREF).
@@ -128,11 +163,8 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
     rl = rl.resolved()
     check(kl_penalty == 0 or (reward_dir is not None and discriminator_dir is not None),
           "a KL-penalised policy needs a learned reward and a discriminator stage")
-    config = {"task": task, "rl": rl, "seed": seed, "reward": reward_dir.name if reward_dir else None}
-    if checkpoints:
-        config["checkpoints"] = int(checkpoints)
-    if kl_penalty:
-        config.update(kl_penalty=float(kl_penalty), discriminator=discriminator_dir.name)
+    config = policy_config(task, rl, seed, reward_dir.name if reward_dir else None, checkpoints, kl_penalty,
+                           discriminator_dir.name if kl_penalty else None)
 
     def build(out: Path) -> None:
         reward_fn = columns = None
@@ -164,7 +196,7 @@ def stage_policy(policy_dir: Path, file: str = "policy.zip"):
 
 
 def evaluation_stage(root: Path, task: str, policy_dir: Path, n_episodes: int, seed: int) -> Path:
-    config = {"policy": policy_dir.name, "n_episodes": n_episodes, "seed": seed}
+    config = evaluation_config(policy_dir.name, n_episodes, seed)
 
     def build(out: Path) -> None:
         trajectories = evaluate_policy(task, stage_policy(policy_dir), n_episodes, seed=10_000 + seed)
@@ -180,13 +212,12 @@ def dataset_stage(root: Path, cfg: PipelineConfig, expert_dir: Path, seed: int) 
     per checkpoint; ``source`` is the checkpoint's step). The test set is noise-injected for every
     source, identical to the noise dataset's, so test accuracy and the random-policy (ε = 1)
     baseline compare across sources. The summary's sweep gives return and success per source."""
-    counts = {"train": size_to_count(cfg.size), "val": cfg.n_val, "test": cfg.n_test}
-    config = {"task": cfg.task, "expert": expert_dir.name, "epsilons": cfg.epsilons, "counts": counts, "seed": seed}
     ckpt_dir = None
     if cfg.data_source == "checkpoints":
         # The cached expert has no checkpoints: the same training again (same config and seed), saving them.
         ckpt_dir = policy_stage(root, cfg.task, cfg.expert, cfg.expert_seed, checkpoints=CHECKPOINTS)
-        config.update(source="checkpoints", checkpoints=ckpt_dir.name)
+    config = dataset_config(cfg, expert_dir.name, seed, ckpt_dir.name if ckpt_dir else None)
+    counts = config["counts"]
 
     def build(out: Path) -> None:
         expert = stage_policy(expert_dir)
@@ -212,8 +243,7 @@ def discriminator_stage(root: Path, dataset_dir: Path, rollouts_dir: Path, seed:
     """The KL penalty's discriminator, trained once offline on all feature columns: the reward's
     training trajectories (p, label 0) vs rollouts of the unpenalised PREF policy (q, label 1), up
     to ``DISCRIMINATOR_TRAJECTORIES`` each. Saves ``discriminator.pt`` and its held-out KL metrics."""
-    config = {"dataset": dataset_dir.name, "rollouts": rollouts_dir.name, "trajectories": DISCRIMINATOR_TRAJECTORIES,
-              "seed": seed}
+    config = discriminator_config(dataset_dir.name, rollouts_dir.name, seed)
 
     def build(out: Path) -> None:
         rng = np.random.default_rng(seed)
@@ -250,10 +280,8 @@ def preference_set(trajectories: Trajectories, columns: np.ndarray, teacher: str
 
 def reward_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set: str, seed: int) -> Path:
     """Train and val pairs labelled by the configured teacher; test pairs by the oracle."""
-    spec = tasks.get(cfg.task)
-    columns = spec.resolve(feature_set)
-    names = [spec.columns[i] for i in columns]
-    config = {"dataset": dataset_dir.name, "features": names, "reward": cfg.reward, "teacher": cfg.teacher, "seed": seed}
+    config = reward_config(cfg, dataset_dir.name, feature_set, seed)
+    columns, names = tasks.get(cfg.task).resolve(feature_set), config["features"]
 
     def build(out: Path) -> None:
         splits = {s: Trajectories.load(dataset_dir / f"{s}.npz") for s in SPLITS}
@@ -280,12 +308,9 @@ def check_variants(cfg: PipelineConfig) -> None:
         cfg.online.round_steps(cfg.rl.steps)
 
 
-def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "run") -> dict:
-    """Run the pipeline for every feature set and seed; write ``root/runs/name/results.json``."""
-    root = Path(root)
-    stages = root / "stages"
+def check_run(cfg: PipelineConfig) -> None:
+    """Fail on bad names and sizes before any training."""
     spec = tasks.get(cfg.task)
-    # Fail on bad names and sizes before any training.
     for fs in cfg.feature_sets:
         spec.resolve(fs)
     size_to_count(cfg.size)
@@ -293,6 +318,14 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
     check_variants(cfg)
     for rl in (cfg.expert, cfg.rl):
         check_compatible(cfg.task, rl.resolved().algo)
+
+
+def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "run") -> dict:
+    """Run the pipeline for every feature set and seed; write ``root/runs/name/results.json``."""
+    root = Path(root)
+    stages = root / "stages"
+    check_run(cfg)
+    spec = tasks.get(cfg.task)
     log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
     expert_dir = policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
     expert_eval = read_json(evaluation_stage(stages, cfg.task, expert_dir, cfg.eval_episodes, 0) / "summary.json")

@@ -57,8 +57,22 @@ def run_and_report(cfg: pipeline.PipelineConfig, out: Path, name: str) -> dict:
     return results
 
 
+def print_plan(title: str, stages: Path, configs: list, workers: int) -> None:
+    from misreward.studies.plan import plan_configs
+
+    print(title)
+    for line in plan_configs(stages, configs).lines(stages, workers):
+        print(line)
+
+
 def _run(args) -> None:
-    run_and_report(config_from_args(args), args.out, args.name or args.preset)
+    cfg = config_from_args(args)
+    if args.plan:
+        pipeline.check_run(cfg)
+        print_plan(f"run {args.name or args.preset}: {cfg.task}, features {','.join(cfg.feature_sets)}, "
+                   f"seeds {','.join(map(str, cfg.seeds))}", Path(args.out) / "stages", [cfg], workers=1)
+        return
+    run_and_report(cfg, args.out, args.name or args.preset)
 
 
 def add_run_options(p, preset: str) -> None:
@@ -83,6 +97,8 @@ def add_run_options(p, preset: str) -> None:
                                          "(the expert's RL checkpoints, T-REX)")
     p.add_argument("--kl-penalty", type=float, metavar="LAMBDA",
                    help="train PREF on r̂ − λ·logit of a discriminator of RL vs reward-learning data (default 0)")
+    p.add_argument("--plan", action="store_true", help="print the policies and env steps left to train (and the "
+                                                       "core-hours at this cache's measured speed); train nothing")
     p.set_defaults(func=_run)
 
 
@@ -106,6 +122,18 @@ def _study(args) -> int:
     overrides = dict(parse_factor(f) for f in args.factor or [])
     if args.seeds is not None and args.seeds < 1:
         raise MisrewardError(f"--seeds must be >= 1; got {args.seeds}")
+    if args.plan:
+        import os
+
+        from misreward.studies import store
+        from misreward.studies.definitions import build_cells, get_study
+
+        study = get_study(args.name)
+        cells = build_cells(study, args.preset, args.task, args.seeds, overrides=overrides)
+        todo = [c.cfg for c in cells if not store.is_finished(args.out, study.name, c.key)]
+        print_plan(f"study {study.name}: {len(cells)} cells, {len(cells) - len(todo)} finished before, {len(todo)} to run",
+                   Path(args.out) / "stages", todo, workers=args.workers or os.cpu_count() or 1)
+        return 0
     result = run_study(args.name, args.out, preset=args.preset, task=args.task, seeds=args.seeds, overrides=overrides,
                        workers=args.workers, address=args.address, cpus_per_cell=args.cpus_per_cell,
                        diagnostics=not args.no_diagnostics)
@@ -130,6 +158,8 @@ def add_study_command(sub) -> None:
     p.add_argument("--factor", action="append", metavar="NAME=V1,V2",
                    help="replace a factor's values wherever the study crosses it (repeatable), e.g. size=S,M")
     p.add_argument("--no-diagnostics", action="store_true", help="skip EPIC / KL / saliency per cell")
+    p.add_argument("--plan", action="store_true", help="print the cells, policies and env steps left to train (and "
+                                                       "the core-hours at this cache's measured speed); train nothing")
     p.set_defaults(func=_study)
 
 
