@@ -55,6 +55,11 @@ def test_builtin_studies_have_the_papers_cells():
     assert () in cap and (256, 256, 256, 256) in cap
     assert {c.cfg.task for c in build_cells(STUDIES["partial"], "quick")} == {"feeding"}
     assert {c.cfg.feature_sets[0] for c in build_cells(STUDIES["complex"], "quick")} == {"causal", "causal_scratched"}
+    # settings change every cell's budget and keep each task's own algorithm (SAC for Reacher, PPO for the assistive tasks)
+    budget = build_cells(STUDIES["table1"], "paper", seeds=1, settings={"rl": {"steps": 120_000}})
+    assert {(c.cfg.task, c.cfg.rl.algo, c.cfg.rl.steps) for c in budget} == {
+        ("reacher", "sac", 120_000), ("feeding", "ppo", 120_000), ("itch_scratching", "ppo", 120_000)}
+    assert {c.cfg.expert.steps for c in budget if c.cfg.task == "reacher"} == {1_000_000}
 
 
 def test_bad_studies_fail_with_one_line(tmp_path):
@@ -72,6 +77,8 @@ def test_bad_studies_fail_with_one_line(tmp_path):
         assert "\n" not in str(e.value), name
     assert cli.main(["study", str(tmp_path / "factor.json"), "--workers", "0", "--out", str(tmp_path)]) == 2
     assert cli.main(["study", "noise", "--factor", "teacher=bogus", "--workers", "0", "--out", str(tmp_path)]) == 2
+    with pytest.raises(MisrewardError, match="RL steps must be a positive integer; got 0"):
+        build_cells(STUDIES["noise"], settings={"expert": {"steps": 0}})
     with pytest.raises(MisrewardError, match="does not cross rl_steps"):  # not silently ignored
         build_cells(STUDIES["table1"], "paper", task="reacher", overrides={"rl_steps": [120000]})
 

@@ -42,6 +42,7 @@ class RLConfig:
         if algo not in ALGORITHMS:
             raise MisrewardError(f"unknown RL algorithm {self.algo!r}; use one of {', '.join(ALGORITHMS)}")
         check(int(self.chunk_steps) == self.chunk_steps >= 0, f"chunk_steps must be an integer >= 0; got {self.chunk_steps}")
+        check(int(self.steps) == self.steps >= 1, f"RL steps must be a positive integer; got {self.steps}")
         kwargs = {**DEFAULT_KWARGS[algo], **self.kwargs}
         return RLConfig(algo, int(self.steps), self.n_envs or DEFAULT_N_ENVS[algo], kwargs, int(self.chunk_steps))
 

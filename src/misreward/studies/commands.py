@@ -36,7 +36,7 @@ def config_from_args(args) -> pipeline.PipelineConfig:
         rl = getattr(cfg, key)
         if args.algo and args.algo != rl.algo:  # the preset's envs and kwargs belong to its algorithm
             rl = RLConfig(args.algo, rl.steps, chunk_steps=rl.chunk_steps)
-        cfg = replace(cfg, **{key: replace(rl, steps=steps or rl.steps)})
+        cfg = replace(cfg, **{key: replace(rl, steps=rl.steps if steps is None else steps)})
     reward = cfg.reward
     if args.hidden is not None:
         reward = replace(reward, hidden=parse_hidden(args.hidden))
@@ -60,9 +60,8 @@ def run_and_report(cfg: pipeline.PipelineConfig, out: Path, name: str) -> dict:
 def print_plan(title: str, stages: Path, configs: list, workers: int) -> None:
     from misreward.studies.plan import plan_configs
 
-    print(title)
-    for line in plan_configs(stages, configs).lines(stages, workers):
-        print(line)
+    lines = plan_configs(stages, configs).lines(stages, workers)
+    print("\n".join([title, *lines]))
 
 
 def _run(args) -> None:
@@ -122,6 +121,8 @@ def _study(args) -> int:
     overrides = dict(parse_factor(f) for f in args.factor or [])
     if args.seeds is not None and args.seeds < 1:
         raise MisrewardError(f"--seeds must be >= 1; got {args.seeds}")
+    settings = {key: {"steps": steps} for key, steps in (("rl", args.rl_steps), ("expert", args.expert_steps))
+                if steps is not None}
     if args.plan:
         import os
 
@@ -129,14 +130,14 @@ def _study(args) -> int:
         from misreward.studies.definitions import build_cells, get_study
 
         study = get_study(args.name)
-        cells = build_cells(study, args.preset, args.task, args.seeds, overrides=overrides)
+        cells = build_cells(study, args.preset, args.task, args.seeds, overrides=overrides, settings=settings)
         todo = [c.cfg for c in cells if not store.is_finished(args.out, study.name, c.key)]
         print_plan(f"study {study.name}: {len(cells)} cells, {len(cells) - len(todo)} finished before, {len(todo)} to run",
                    Path(args.out) / "stages", todo, workers=args.workers or os.cpu_count() or 1)
         return 0
     result = run_study(args.name, args.out, preset=args.preset, task=args.task, seeds=args.seeds, overrides=overrides,
                        workers=args.workers, address=args.address, cpus_per_cell=args.cpus_per_cell,
-                       diagnostics=not args.no_diagnostics)
+                       diagnostics=not args.no_diagnostics, settings=settings)
     print(f"{result.study}: {len(result.cells)} cells, {len(result.skipped)} finished before, "
           f"{len(result.finished)} run now, {len(result.failed)} failed; results in {Path(args.out) / 'results' / result.study}")
     for key, error in result.failed.items():
@@ -158,6 +159,8 @@ def add_study_command(sub) -> None:
     p.add_argument("--factor", action="append", metavar="NAME=V1,V2",
                    help="replace a factor's values wherever the study crosses it (repeatable), e.g. size=S,M")
     p.add_argument("--no-diagnostics", action="store_true", help="skip EPIC / KL / saliency per cell")
+    p.add_argument("--rl-steps", type=int, help="RL steps for PREF and GT in every cell (each task keeps its algorithm)")
+    p.add_argument("--expert-steps", type=int, help="RL steps for the expert in every cell")
     p.add_argument("--plan", action="store_true", help="print the cells, policies and env steps left to train (and "
                                                        "the core-hours at this cache's measured speed); train nothing")
     p.set_defaults(func=_study)

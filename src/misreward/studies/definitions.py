@@ -237,10 +237,13 @@ def apply_base(cfg: PipelineConfig, base: dict) -> PipelineConfig:
 
 
 def build_cells(study: Study, preset: str = "quick", task: str | None = None, seeds: int | None = None,
-                base: PipelineConfig | None = None, overrides: dict[str, list] | None = None) -> list[Cell]:
+                base: PipelineConfig | None = None, overrides: dict[str, list] | None = None,
+                settings: dict | None = None) -> list[Cell]:
     """Every cell of a study. ``task`` replaces the study's task (and a ``task`` factor);
     ``overrides`` replaces the values of factors wherever a block crosses them (e.g. to shrink a
-    study for a test); ``base`` replaces the preset's config."""
+    study for a test); ``base`` replaces the preset's config; ``settings`` sets PipelineConfig
+    fields in every cell after the study's own base, in its JSON form (e.g. ``{"rl": {"steps":
+    120000}}`` keeps each task's RL algorithm and changes its budget)."""
     validate(study)
     overrides = overrides or {}
     for name in overrides:
@@ -253,7 +256,9 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
 
     def config_for(task_name: str | None) -> PipelineConfig:  # the preset with the task's own RL
         cfg = pipeline.preset(preset, task=task_name) if base is None else replace(base, task=task_name or base.task)
-        return apply_base(cfg, study.base) if study.base else cfg
+        for extra in (study.base, settings):
+            cfg = apply_base(cfg, extra) if extra else cfg
+        return cfg
 
     cfg0 = config_for(None)
     seeds = seeds if seeds is not None else getattr(study, "file_seeds", None)
@@ -275,9 +280,8 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
             cfg = config_for(combo.get("task", default_task))
             for n in names:
                 cfg = FACTORS[n](cfg, combo[n])
-            tasks.get(cfg.task).resolve(cfg.feature_sets[0])  # unknown feature sets and teachers fail before any training
+            pipeline.check_run(cfg)  # unknown feature sets, teachers, bad sizes and budgets fail before any training
             teachers.canonical(cfg.teacher)
-            pipeline.check_variants(cfg)
             ordered = {n: combo[n] for n in [*block.factors, *factors] if n in combo}  # the study's order, for labels
             for seed in seed_list:
                 cells.append(Cell(study.name, block.label, ordered, seed, replace(cfg, seeds=(seed,))))

@@ -257,19 +257,20 @@ def init_ray(address: str | None = None, num_cpus: int | None = None):
 def run_study(study: Study | str, out, preset: str = "quick", task: str | None = None, seeds: int | None = None,
               base: PipelineConfig | None = None, overrides: dict | None = None, workers: int | None = None,
               address: str | None = None, cpus_per_cell: float = 1, diagnostics: dict | None | bool = True,
-              stream=sys.stderr) -> StudyResult:
+              settings: dict | None = None, stream=sys.stderr) -> StudyResult:
     """Run every unfinished cell of ``study`` under ``out`` (stages in ``out/stages``, cell runs in
     ``out/runs/<study>/<cell>``, result rows in ``out/results/<study>``).
 
     ``workers``: 0 runs in this process, one job at a time; otherwise Ray with at most ``workers``
     cells in flight (None: as many as the cluster's CPUs allow at ``cpus_per_cell`` each).
     ``diagnostics``: True (defaults), a dict of ``diagnose_run`` options, or False/None to skip.
+    ``settings``: PipelineConfig fields set in every cell (see ``build_cells``).
     """
     study = get_study(study) if isinstance(study, str) else study
     check(workers is None or workers >= 0, f"--workers must be >= 0; got {workers}")
     check(cpus_per_cell > 0, f"--cpus-per-cell must be > 0; got {cpus_per_cell}")
     out = Path(out)
-    cells = build_cells(study, preset, task, seeds, base, overrides)
+    cells = build_cells(study, preset, task, seeds, base, overrides, settings)
     diag = {} if diagnostics is True else (diagnostics or None)
     store.write_manifest(out, study.name, {"study": study.name, "description": study.description, "figure": study.figure,
                                            "cells": [{"key": c.key, "block": c.block, "group": c.group,
