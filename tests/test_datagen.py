@@ -16,6 +16,7 @@ from misreward.errors import MisrewardError
 from misreward.policy.algorithms import RLConfig
 from misreward.reward.train import RewardConfig
 from misreward.studies import STUDIES, build_cells, load_results, run_study
+from misreward.studies.plan import plan_configs
 
 # learning_starts 100: the policy changes between the checkpoints of a 1200-step run.
 EXPERT = RLConfig("sac", 1200, kwargs={"learning_starts": 100})
@@ -88,6 +89,9 @@ def test_rerun_reuses_stages_and_default_hashes_are_unchanged(ckpt_run, tmp_path
     expert = Path(results["expert"]["stage"])
     assert "checkpoints" not in read_json(expert / "config.json")["config"]
     assert expert.name == config_hash({"task": "reacher", "rl": EXPERT.resolved(), "seed": 0, "reward": None})
+    plan = plan_configs(root / "stages", [tiny(data_source="checkpoints")])  # the checkpointed re-run is a stage of its own
+    assert all(p.done for p in plan.policies.values()) and len(plan.policies) == 4  # expert, its checkpointed re-run, GT, PREF
+    assert _stage(results["rows"][0], "pref").name in plan.policies
     # Pinned hashes of default stages: a finished marker under the old name is found, nothing is built.
     for stage, name in (("policies", "0c3af4e16639"), ("datasets", "e8d4b0c57d8c")):
         (tmp_path / stage / name).mkdir(parents=True)

@@ -20,6 +20,7 @@ from misreward.reports.rounds import history_table, rounds_figure
 from misreward.reward.model import RewardModel
 from misreward.reward.train import PreferenceSet, RewardConfig, train_reward
 from misreward.studies import load_results, run_study
+from misreward.studies.plan import plan_configs
 
 N, M, RL_STEPS, BUDGET = 6, 3, 1200, 240
 TINY = dict(size=N, n_val=4, n_test=4, eval_episodes=2, epsilons=(0.0, 0.5, 1.0), feature_sets=("causal",),
@@ -129,6 +130,17 @@ def test_row_reports_the_last_round(online):
     assert (row["true_pref"], row["success_pref"], row["learned_pref"]) == (last["true_return"], last["success"],
                                                                             last["learned_return"])
     assert row["stages"]["gt"] == offline["stages"]["gt"] and row["true_gt"] == offline["true_gt"]
+
+
+def test_plan_follows_the_chain_of_rounds(online, tmp_path):
+    root, _, row = online
+    plan = plan_configs(root / "stages", [tiny(iterations=2)])
+    rounds = [name for name, p in plan.policies.items() if p.role == "round"]
+    assert rounds == [Path(h["policy"]).name for h in row["history"][1:]]
+    assert all(p.done for p in plan.policies.values())
+    fresh = plan_configs(tmp_path, [tiny(iterations=2)])
+    steps = tiny().online.round_steps(tiny().rl.steps)
+    assert fresh.steps_left() == {("reacher", "sac"): 2 * tiny().rl.steps + 2 * steps}  # expert = GT, PREF, 2 rounds
 
 
 def test_zero_iterations_is_the_offline_row(online):

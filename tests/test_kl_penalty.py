@@ -19,6 +19,7 @@ from misreward.reports.html import Media, study_figure, study_summary
 from misreward.reward.model import RewardModel
 from misreward.reward.train import RewardConfig
 from misreward.studies import STUDIES, build_cells, load_results, run_study
+from misreward.studies.plan import plan_configs
 
 RL = RLConfig("sac", 600, kwargs={"learning_starts": 100})
 TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=6, expert=RL, rl=RL, reward=RewardConfig(max_epochs=5),
@@ -66,6 +67,10 @@ def test_penalized_policy_stages(penalized):
     plain = pipeline.run(tiny(), root, "lam0")["rows"][0]
     assert plain["stages"]["pref"].endswith(base_pref) and "discriminator" not in plain["stages"]
     assert plain["objective_pref"] == plain["learned_pref"] and plain["stages"]["reward"] == row["stages"]["reward"]
+    # The plan finds the penalised policy through the evaluation and discriminator stages it builds on.
+    plan = plan_configs(root / "stages", [tiny(kl_penalty=1.0)])
+    assert sorted(p.role for p in plan.policies.values()) == ["PREF", "PREF λ", "expert"]
+    assert all(p.done for p in plan.policies.values()) and st["pref"].name in plan.policies
 
 
 def test_penalized_reward_is_learned_minus_lambda_logit_in_the_env(penalized):
