@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -124,8 +125,6 @@ def _study(args) -> int:
     settings = {key: {"steps": steps} for key, steps in (("rl", args.rl_steps), ("expert", args.expert_steps))
                 if steps is not None}
     if args.plan:
-        import os
-
         from misreward.studies import store
         from misreward.studies.definitions import build_cells, get_study
 

@@ -32,7 +32,7 @@ import re
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
-from misreward import pipeline, tasks, teachers
+from misreward import pipeline, tasks
 from misreward.artifacts import config_hash, to_jsonable
 from misreward.errors import MisrewardError, check
 from misreward.pipeline import PipelineConfig
@@ -281,7 +281,6 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
             for n in names:
                 cfg = FACTORS[n](cfg, combo[n])
             pipeline.check_run(cfg)  # unknown feature sets, teachers, bad sizes and budgets fail before any training
-            teachers.canonical(cfg.teacher)
             ordered = {n: combo[n] for n in [*block.factors, *factors] if n in combo}  # the study's order, for labels
             for seed in seed_list:
                 cells.append(Cell(study.name, block.label, ordered, seed, replace(cfg, seeds=(seed,))))
