@@ -81,10 +81,10 @@ def measured_rate(stages: Path, task: str, algo: str) -> tuple[float | None, int
     return (statistics.median(rates) if rates else None), len(rates)
 
 
-def _add_policy(plan: Plan, stages: Path, role: str, config: dict) -> str:
+def _add_policy(plan: Plan, stages: Path, role: str, config: dict, stage: str = "policies") -> str:
     name = config_hash(config)
     if name not in plan.policies:
-        directory = stage_dir(stages, "policies", config)
+        directory = stage_dir(stages, stage, config)
         steps = int(config["rl"].steps)
         done = steps if is_done(directory) else _pieces_done(directory)
         plan.policies[name] = PolicyPlan(role, config["task"], config["rl"].algo, steps, done, directory)
@@ -122,12 +122,7 @@ def add_config(plan: Plan, stages: Path, cfg: PipelineConfig) -> None:
             previous_reward, previous_policy = reward, pref
             for k in range(1, cfg.iterations + 1):
                 round_cfg = iterative.round_config(cfg, fs, seed, k, previous_reward, previous_policy)
-                name = config_hash(round_cfg)
-                directory = stage_dir(stages, "rounds", round_cfg)
-                rl = round_cfg["rl"]
-                plan.policies.setdefault(name, PolicyPlan("round", cfg.task, rl.algo, rl.steps,
-                                                          rl.steps if is_done(directory) else 0, directory))
-                previous_reward = previous_policy = name
+                previous_reward = previous_policy = _add_policy(plan, stages, "round", round_cfg, "rounds")
 
 
 def plan_configs(stages: Path, configs: list[PipelineConfig]) -> Plan:
