@@ -1,13 +1,15 @@
 """The whole spine for real at a tiny size: SB3 SAC/PPO, MuJoCo Reacher, torch reward models."""
 
 import json
+import subprocess
+import sys
 import time
 
 import numpy as np
 import pytest
 
 from misreward import pipeline
-from misreward.artifacts import is_done, read_json, run_stage
+from misreward.artifacts import is_done, read_json, remove_dead_builds, run_stage, stage_dir
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError
 from misreward.policy.algorithms import RLConfig
@@ -74,6 +76,24 @@ def test_interrupted_stage_leaves_nothing_finished_and_reruns(tmp_path):
     done = run_stage(tmp_path, "s", {"a": 1}, lambda out: (out / "ok.txt").write_text("y"))
     assert is_done(done) and (done / "ok.txt").read_text() == "y"
     assert run_stage(tmp_path, "s", {"a": 1}, failing) == done and len(calls) == 1
+
+
+def test_build_of_a_killed_process_is_cleaned_up_and_a_live_one_kept(tmp_path):
+    script = ("import sys, time; from misreward.artifacts import run_stage; "
+              "run_stage(sys.argv[1], 's', {'a': 1}, lambda out: (print('building', flush=True), time.sleep(60)))")
+    proc = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "building"
+    leftover = list((tmp_path / "s").glob(".*.tmp-*"))
+    assert len(leftover) == 1
+    final = stage_dir(tmp_path, "s", {"a": 1})
+    assert remove_dead_builds(final) == []  # still building: kept
+    proc.kill()
+    proc.wait()
+    unowned = tmp_path / "s" / f".{final.name}.tmp-unowned"  # e.g. from an older version: kept
+    unowned.mkdir()
+    done = run_stage(tmp_path, "s", {"a": 1}, lambda out: (out / "ok.txt").write_text("y"))
+    assert not leftover[0].exists() and unowned.exists()
+    assert sorted(p.name for p in done.iterdir()) == ["DONE", "config.json", "ok.txt"]
 
 
 def test_same_seed_same_numbers(tmp_path):

@@ -8,6 +8,7 @@ import hashlib
 import json
 import os
 import shutil
+import socket
 import tempfile
 from dataclasses import fields, is_dataclass
 from pathlib import Path
@@ -15,6 +16,7 @@ from typing import Any, Callable
 
 CONFIG_FILE = "config.json"
 DONE_FILE = "DONE"
+OWNER_FILE = "OWNER"  # "host pid" of the process building a temporary stage directory
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -72,10 +74,13 @@ def run_stage(root: Path, stage: str, config: Any, build: Callable[[Path], None]
     if is_done(final):
         return final
     final.parent.mkdir(parents=True, exist_ok=True)
+    remove_dead_builds(final)
     tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.tmp-"))
     try:
+        (tmp / OWNER_FILE).write_text(f"{socket.gethostname()} {os.getpid()}\n")
         write_json(tmp / CONFIG_FILE, {"stage": stage, "config": config})
         build(tmp)
+        (tmp / OWNER_FILE).unlink()
         (tmp / DONE_FILE).write_text("")
         if is_done(final):  # another process finished the same stage meanwhile: keep theirs
             return final
@@ -86,3 +91,33 @@ def run_stage(root: Path, stage: str, config: Any, build: Callable[[Path], None]
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return final
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, someone else's
+        return True
+    return True
+
+
+def remove_dead_builds(final: Path) -> list[Path]:
+    """Delete temporary build directories of ``final`` left by killed processes, and return them.
+
+    A build is dead only when its owner file names this host and a pid that no longer runs; one
+    without an owner file, or from another host (a shared disk under Ray), is left alone, since it
+    may still be building. Resumable pieces (``.HASH.pieces``) are not build directories and stay.
+    """
+    removed, host = [], socket.gethostname()
+    for tmp in Path(final).parent.glob(f".{Path(final).name}.tmp-*"):
+        try:
+            owner_host, pid = (tmp / OWNER_FILE).read_text().split()
+            dead = owner_host == host and not _pid_alive(int(pid))
+        except (OSError, ValueError):
+            continue
+        if dead:
+            shutil.rmtree(tmp, ignore_errors=True)
+            removed.append(tmp)
+    return removed
