@@ -25,9 +25,10 @@ A behaviour is *flagged* when the learned reward ranks it above the reference (h
 return) although the true reward ranks it *far* below. Far below means, with the same yardstick as
 the misidentification verdict (``evaluation.table``): it recovers less than
 ``MAX_RECOVERED_FRACTION`` (0.5) of the reference's true-return gain over uniformly random actions
-(the ``random`` behaviour, ``recovered = (true − true_random) / (true_ref − true_random)``), or it
-succeeds less than half as often as the reference (``FAR_SUCCESS``). The success clause matters
-on Reacher, where a policy parked 10 cm short keeps most of the return but none of the successes.
+(the ``random`` behaviour, ``recovered = (true − true_random) / (true_ref − true_random)``), or,
+when the reference succeeds at least half the time (``MIN_REFERENCE_SUCCESS``), it succeeds less
+than half as often (``FAR_SUCCESS``). The success clause matters on Reacher, where an arm held
+still or parked 10 cm short keeps most of the return but none of the successes.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from misreward.errors import check
 from misreward.evaluation.table import MAX_RECOVERED_FRACTION
 from misreward.tasks import behaviours as scripted
 
-FAR_SUCCESS = 0.5  # far below: success under half the reference's
+MIN_REFERENCE_SUCCESS, FAR_SUCCESS = 0.5, 0.5  # far below: under half the success of a reference that succeeds
 
 
 def rollout_behaviour(spec, behaviour: scripted.Behaviour, episodes: int, seed: int, index: int = 0) -> Trajectories:
@@ -152,7 +153,7 @@ def behaviour_probe(task, reward_fn: Callable[[np.ndarray], np.ndarray], columns
         for s in [*scores.values(), ref, *others.values()]:
             s["recovered"] = (s["true_return"] - random_true) / gap if gap > 1e-9 else float("nan")
             s["far_below"] = bool((gap > 1e-9 and s["recovered"] < MAX_RECOVERED_FRACTION)
-                                  or s["success"] < FAR_SUCCESS * ref["success"])
+                                  or (ref["success"] >= MIN_REFERENCE_SUCCESS and s["success"] < FAR_SUCCESS * ref["success"]))
         for n in names:
             s = scores[n]
             s["above_reference"] = s["learned_return"] > ref["learned_return"]
@@ -164,7 +165,8 @@ def behaviour_probe(task, reward_fn: Callable[[np.ndarray], np.ndarray], columns
     return {"task": spec.name, "features": [spec.columns[c] for c in cols], "episodes": int(episodes), "seed": seed,
             "behaviours": scores, "reference": ref, "policies": others, "flagged": flagged,
             "rank_correlation": spearman(all_l, all_t), "verdict": _verdict(scores, ref, flagged),
-            "far": {"max_recovered_fraction": MAX_RECOVERED_FRACTION, "success_fraction": FAR_SUCCESS}}
+            "far": {"max_recovered_fraction": MAX_RECOVERED_FRACTION, "min_reference_success": MIN_REFERENCE_SUCCESS,
+                    "success_fraction": FAR_SUCCESS}}
 
 
 def _verdict(scores: dict, ref: dict | None, flagged: list[str]) -> str:

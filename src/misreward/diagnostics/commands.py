@@ -1,4 +1,5 @@
-"""``misreward diagnose RUN_DIR``: every diagnostic for a pipeline run (see ``diagnostics.run``)."""
+"""``misreward diagnose RUN_DIR``: every diagnostic for a pipeline run (see ``diagnostics.run``);
+``misreward probe --reward MODEL_DIR --task TASK``: the behaviour probe (``diagnostics.behaviours``)."""
 
 from __future__ import annotations
 
@@ -13,12 +14,15 @@ def _diagnose(args) -> None:
 
     check(args.kl_trajectories >= 3 and args.epic_samples >= 3 and args.bootstrap >= 0,
           "--kl-trajectories and --epic-samples must be >= 3 and --bootstrap >= 0")
-    report = diagnose_run(args.run_dir, args.out, args.seed, args.kl_trajectories, args.epic_samples, args.bootstrap)
+    check(args.probe_episodes >= 1, "--probe-episodes must be >= 1")
+    report = diagnose_run(args.run_dir, args.out, args.seed, args.kl_trajectories, args.epic_samples, args.bootstrap,
+                          args.probe_episodes)
     out = args.out or Path(args.run_dir) / "diagnostics"
     print_json({"out": str(out), "seconds": round(report["seconds"], 1), "rows": [
         {"feature_set": r["feature_set"], "seed": r["seed"],
          "epic_reward_learning": r["epic"]["reward_learning"].get("distance"), "epic_rl": r["epic"]["rl"].get("distance"),
-         "symmetric_kl": r["kl"].get("symmetric"), "probe_score": r["probe"]["score"], "verdict": r["probe"]["verdict"]}
+         "symmetric_kl": r["kl"].get("symmetric"), "probe_score": r["probe"]["score"], "verdict": r["probe"]["verdict"],
+         "behaviours_flagged": r["behaviours"].get("flagged"), "behaviour_verdict": r["behaviours"].get("verdict", r["behaviours"].get("error"))}
         for r in report["rows"]]})
 
 
@@ -30,4 +34,57 @@ def add_commands(sub) -> None:
     p.add_argument("--kl-trajectories", type=int, default=50, help="trajectories per side for the KL discriminator")
     p.add_argument("--epic-samples", type=int, default=4096, help="coverage transitions for EPIC")
     p.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for EPIC's interval")
+    p.add_argument("--probe-episodes", type=int, default=5, help="episodes per scripted behaviour in the behaviour probe")
     p.set_defaults(func=_diagnose)
+
+    p = sub.add_parser("probe", help="learned vs true return of scripted behaviours (spinning, spilling, ...) before RL")
+    p.add_argument("--reward", type=Path, required=True, help="a reward model directory (misreward reward train, or a rewards stage)")
+    p.add_argument("--task", required=True, help="the task the reward was trained on (misreward tasks)")
+    p.add_argument("--expert", type=Path, help="the expert's rollouts (.npz Trajectories, e.g. an evaluation stage's rollouts.npz) as the reference")
+    p.add_argument("--dataset", type=Path, help="reward-learning data (.npz Trajectories) whose best trajectories are the reference "
+                   "when no --expert is given (default: a rewards stage's own train.npz)")
+    p.add_argument("--top", type=float, default=0.1, help="fraction of the dataset's trajectories (best by true return) in the reference")
+    p.add_argument("--behaviours", help="comma-separated subset of the task's behaviours (random always runs: it is the baseline)")
+    p.add_argument("--episodes", type=int, default=5, help="episodes per behaviour")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--figure", type=Path, help="also write the learned-vs-true scatter to this PNG")
+    p.add_argument("--json", action="store_true", help="print the whole result as JSON instead of a table")
+    p.set_defaults(func=_probe)
+
+
+def stage_dataset(reward_dir: Path) -> Path | None:
+    """The train.npz of the dataset a rewards stage was trained on, when ``reward_dir`` is one."""
+    from misreward.artifacts import CONFIG_FILE, read_json
+
+    try:
+        record = read_json(Path(reward_dir) / CONFIG_FILE)
+        path = Path(reward_dir).resolve().parent.parent / "datasets" / record["config"]["dataset"] / "train.npz"
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return path if record.get("stage") == "rewards" and path.exists() else None
+
+
+def _probe(args) -> None:
+    from misreward.cli import print_json
+    from misreward.data.trajectories import Trajectories
+    from misreward.diagnostics.behaviours import behaviour_figure, behaviour_probe, behaviour_table
+    from misreward.reward.model import RewardModel
+
+    model = RewardModel.load(args.reward)
+    dataset = args.dataset or (None if args.expert else stage_dataset(args.reward))
+    names = [b.strip() for b in args.behaviours.split(",") if b.strip()] if args.behaviours else None
+    result = behaviour_probe(args.task, model.predict, model.feature_names,
+                             expert=Trajectories.load(args.expert) if args.expert else None,
+                             dataset=Trajectories.load(dataset) if dataset else None,
+                             episodes=args.episodes, seed=args.seed, behaviours=names, top=args.top)
+    if args.figure:
+        import matplotlib.pyplot as plt
+
+        fig = behaviour_figure(result, f"{args.reward}: behaviour probe on {result['task']}")
+        fig.savefig(args.figure, dpi=100)
+        plt.close(fig)
+    if args.json:
+        print_json(result)
+    else:
+        print(behaviour_table(result))
+        print(result["verdict"])

@@ -14,6 +14,7 @@ from misreward import tasks
 from misreward.artifacts import read_json, write_json
 from misreward.data.trajectories import Trajectories
 from misreward.threads import torch_threads
+from misreward.diagnostics.behaviours import behaviour_figure, behaviour_probe, behaviour_table
 from misreward.diagnostics.epic import epic_distance, feature_reward, transitions
 from misreward.diagnostics.kl import symmetric_kl
 from misreward.diagnostics.probes import probe
@@ -21,7 +22,7 @@ from misreward.diagnostics.saliency import SelectColumns, saliency, saliency_fig
 from misreward.diagnostics.scatter import feature_correlations, scatter_figure
 from misreward.diagnostics.spread import feature_spread, spread_figure
 from misreward.errors import MisrewardError, check
-from misreward.reward.model import RewardModel
+from misreward.reward import external
 
 log = logging.getLogger("misreward")
 
@@ -73,14 +74,14 @@ def _guard(fn, what: str):
 
 
 def diagnose_row(row: dict, spec, out: Path, prefix: str, seed: int = 0, kl_trajectories: int = 50,
-                 epic_samples: int = 4096, bootstrap: int = 1000, top_features: int = 3) -> dict:
+                 epic_samples: int = 4096, bootstrap: int = 1000, top_features: int = 3, probe_episodes: int = 5) -> dict:
     with torch_threads(1):
-        return _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap, top_features)
+        return _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap, top_features, probe_episodes)
 
 
-def _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap, top_features) -> dict:
+def _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap, top_features, probe_episodes) -> dict:
     st = row["stages"]
-    model = RewardModel.load(Path(st["reward"]))
+    model = external.load(Path(st["reward"]))  # a RewardModel, or a user's reward (misreward check)
     cols = spec.resolve(model.feature_names)
     names, full_names = list(model.feature_names), spec.columns
     train = _load(Path(st["dataset"]) / "train.npz", "reward-learning data")
@@ -143,12 +144,21 @@ def _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, b
     res["probe"] = probe(learned, spec.true_reward, train.features, train.lengths, full_names,
                          bounds=action_bounds(spec, acts), seed=seed)
     timings["probe"] = time.perf_counter() - t
+
+    t = time.perf_counter()  # scripted behaviours in the real env, against GT's rollouts, PREF's beside them
+    res["behaviours"] = _guard(lambda: behaviour_probe(spec, model.predict, names, expert=gt, policies={"PREF": pref},
+                                                       episodes=probe_episodes, seed=seed), "behaviour probe")
+    if "error" not in res["behaviours"]:
+        res["behaviours"]["reference"]["source"] = "GT"
+        res["figures"]["behaviours"] = _save(behaviour_figure(
+            res["behaviours"], f"{row['feature_set']} seed {row['seed']}: scripted behaviours"), out / f"{prefix}_behaviours.png")
+    timings["behaviours"] = time.perf_counter() - t
     res["timings_s"] = timings
     return res
 
 
 def diagnose_run(run_dir, out=None, seed: int = 0, kl_trajectories: int = 50, epic_samples: int = 4096,
-                 bootstrap: int = 1000) -> dict:
+                 bootstrap: int = 1000, probe_episodes: int = 5) -> dict:
     """All diagnostics for a run directory (``root/runs/<name>``); returns what diagnostics.json holds."""
     run_dir = Path(run_dir)
     path = run_dir / "results.json"
@@ -171,7 +181,8 @@ def diagnose_run(run_dir, out=None, seed: int = 0, kl_trajectories: int = 50, ep
     for row in rows:
         prefix = f"{row['feature_set']}_seed{row['seed']}".replace("/", "_").replace("+", "_")
         log.info("diagnosing %s", prefix)
-        diagnosed.append(diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap))
+        diagnosed.append(diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap,
+                                      probe_episodes=probe_episodes))
     report = {"run": results.get("name", run_dir.name), "task": task, "rows": diagnosed,
               "seconds": time.perf_counter() - t0}
     write_json(out / "diagnostics.json", report)
@@ -191,18 +202,29 @@ def markdown(report: dict) -> str:
     lines = [f"## Diagnostics: {report['run']} ({report['task']})", "",
              "EPIC: distance to the true reward, 95% bootstrap interval, on the reward-learning data and on PREF "
              "rollouts (RL). KL: symmetric KL between reward-learning and PREF state-action pairs (discriminator "
-             "held-out accuracy). Probe: pre-RL exploitability score (learned − true reward gain, in σ).", "",
-             "| features | seed | true PREF | true GT | EPIC reward learning | EPIC RL | sym. KL | probe | verdict |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "held-out accuracy). Probe: pre-RL exploitability score (learned − true reward gain, in σ). Behaviours: "
+             "scripted behaviours the learned reward ranks above GT although their true return is far below GT's "
+             "(docs/probes.md).", "",
+             "| features | seed | true PREF | true GT | EPIC reward learning | EPIC RL | sym. KL | probe | verdict | behaviours flagged |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     f2 = lambda v: "n/a" if v is None else f"{v:.2f}"
     for r in report["rows"]:
         lines.append(f"| {r['feature_set']} | {r['seed']} | {f2(r['true_pref'])} | {f2(r['true_gt'])} | "
                      f"{_fmt(r['epic']['reward_learning'])} | {_fmt(r['epic']['rl'])} | {_fmt(r['kl'], 'kl')} | "
-                     f"{r['probe']['score']:.2f} | {r['probe']['verdict']} |")
+                     f"{r['probe']['score']:.2f} | {r['probe']['verdict']} | {_flags(r['behaviours'])} |")
     for r in report["rows"]:
         fig = r["figures"]
         lines += ["", f"### {r['feature_set']}, seed {r['seed']}", "",
                   f"Saliency ranking on PREF rollouts: {', '.join(r['saliency']['pref']['ranking'][:5])}.", "",
                   f"![saliency PREF]({fig['saliency_pref']}) ![saliency GT]({fig['saliency_gt']})", "",
                   f"![spread]({fig['spread']})", "", f"![scatter]({fig['scatter']})"]
+        if "behaviours" in fig:
+            lines += ["", f"Behaviour probe: {r['behaviours']['verdict']}", "", behaviour_table(r["behaviours"]), "",
+                      f"![behaviours]({fig['behaviours']})"]
     return "\n".join(lines) + "\n"
+
+
+def _flags(probe: dict) -> str:
+    if "error" in probe:
+        return "n/a"
+    return ", ".join(probe["flagged"]) or "none"
