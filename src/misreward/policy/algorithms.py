@@ -26,6 +26,7 @@ ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
 # cores, and still reaches Reacher success > 0.8 within 120k steps.
 DEFAULT_N_ENVS = {"ppo": 8, "sac": 4}
 DEFAULT_KWARGS = {"ppo": {}, "sac": {"train_freq": 1, "gradient_steps": 1, "learning_starts": 1000}}
+BACKENDS = ("sb3", "population")
 
 
 @dataclass
@@ -36,6 +37,8 @@ class RLConfig:
     kwargs: dict = field(default_factory=dict)  # passed to the SB3 constructor (e.g. learning_rate)
     # > 0: train in resumable pieces of this many steps (see ``train_policy``); 0: in one piece.
     chunk_steps: int = 0
+    # sb3 | population (``misreward.policy.population``: policies batched into one network)
+    backend: str = "sb3"
 
     def resolved(self) -> "RLConfig":
         algo = self.algo.lower()
@@ -43,8 +46,9 @@ class RLConfig:
             raise MisrewardError(f"unknown RL algorithm {self.algo!r}; use one of {', '.join(ALGORITHMS)}")
         check(int(self.chunk_steps) == self.chunk_steps >= 0, f"chunk_steps must be an integer >= 0; got {self.chunk_steps}")
         check(int(self.steps) == self.steps >= 1, f"RL steps must be a positive integer; got {self.steps}")
+        check(self.backend in BACKENDS, f"unknown RL backend {self.backend!r}; use one of {', '.join(BACKENDS)}")
         kwargs = {**DEFAULT_KWARGS[algo], **self.kwargs}
-        return RLConfig(algo, int(self.steps), self.n_envs or DEFAULT_N_ENVS[algo], kwargs, int(self.chunk_steps))
+        return RLConfig(algo, int(self.steps), self.n_envs or DEFAULT_N_ENVS[algo], kwargs, int(self.chunk_steps), self.backend)
 
     def pieces(self) -> list[int]:
         """The steps of each piece of training: ``chunk_steps`` each, the last one the remainder."""
@@ -55,10 +59,13 @@ class RLConfig:
 
     def record(self) -> dict:
         """The fields that determine the trained policy, as stages and results record (and hash)
-        them: ``chunk_steps`` only where it splits training, so one-piece configs keep their hashes."""
+        them: ``chunk_steps`` only where it splits training and ``backend`` only where it is not SB3,
+        so the configs from before either field keep their hashes."""
         d = asdict(self)
         if len(self.pieces()) == 1:
             d.pop("chunk_steps")
+        if self.backend == "sb3":
+            d.pop("backend")
         return d
 
 

@@ -1,0 +1,177 @@
+"""Population training as policy stages: ``train_population(jobs)`` trains compatible policy stages
+(same task and RL config, ``backend="population"``) together and lands each member as its own stage
+directory, with the config and hash ``pipeline.policy_stage`` would give it. The population is an
+execution detail: caching, pieces and resume work per member.
+
+While training, each member has its pieces folder beside its stage (``.HASH.pieces/``, like the SB3
+path): after every piece, ``piece_NNN.pt`` (its weights, Adam state and step count), its replay
+buffer ``replay_buffer_NNN.npz`` and ``pieces.json``. A rerun after a kill loads every member at
+the last piece all of them finished and goes on from there; pieces are deterministic in (seed,
+piece), so a member that had already saved the piece being redone keeps its file, and a resumed
+run ends with the policies of an unbroken one. A finished stage holds ``policy.pt`` (see
+``load_stage_policy``), ``metrics.json`` (wall time and steps/s per policy, the population size,
+learning curve of true returns) and, when training ran in several pieces, ``pieces/``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from misreward import pipeline, tasks
+from misreward.artifacts import is_done, read_json, run_stage, stage_dir, write_json
+from misreward.errors import check
+from misreward.policy.algorithms import RLConfig
+from misreward.policy.population.sac import Member, PolicyActor, Population, SACSettings
+from misreward.progress import Progress
+from misreward.reward.model import RewardModel
+from misreward.threads import torch_threads
+
+POLICY_FILE = "policy.pt"
+CURVE_POINTS = 10  # learning-curve points per piece
+
+
+@dataclass
+class PolicyJob:
+    """One policy stage to train: ``pipeline.policy_stage``'s arguments (no checkpoints or KL penalty)."""
+
+    root: Path  # the stages root, as for ``policy_stage``
+    task: str
+    rl: RLConfig
+    seed: int
+    reward_dir: Path | None = None  # a reward stage (PREF); None: the true reward (GT)
+
+    def config(self) -> dict:
+        return pipeline.policy_config(self.task, self.rl, self.seed, self.reward_dir.name if self.reward_dir else None)
+
+    @property
+    def directory(self) -> Path:
+        return stage_dir(self.root, "policies", self.config())
+
+    @property
+    def pieces_dir(self) -> Path:
+        return self.directory.parent / f".{self.directory.name}.pieces"
+
+    def member(self) -> Member:
+        if self.reward_dir is None:
+            return Member(self.seed)
+        model = RewardModel.load(self.reward_dir)
+        return Member(self.seed, model.predict, tasks.get(self.task).resolve(model.feature_names))
+
+
+def train_population(jobs: list[PolicyJob], desc: str = "RL population") -> list[Path]:
+    """Train the unfinished stages of ``jobs`` as one population; the stage directory of each job."""
+    check(len(jobs) > 0, "train_population needs at least one policy job")
+    rl = jobs[0].rl.resolved()
+    check(rl.backend == "population", f"train_population trains RLConfig(backend='population') stages; got backend={rl.backend!r}")
+    check(rl.algo == "sac", f"the population backend trains SAC only so far; use backend='sb3' for {rl.algo}")
+    for job in jobs:
+        check(job.task == jobs[0].task and job.rl.resolved().record() == rl.record(),
+              f"a population shares task and RL config, but {job.task} {job.rl.resolved().record()} differs from "
+              f"{jobs[0].task} {rl.record()}; train them in separate populations")
+    unique = list({job.directory: job for job in jobs}.values())
+    todo = [job for job in unique if not is_done(job.directory)]
+    if todo:
+        settings = SACSettings.from_kwargs(rl.kwargs)  # bad settings fail before any env starts
+        with torch_threads():
+            _train(todo, rl, settings, desc)
+    for job in todo:
+        _land(job, rl)
+    return [job.directory for job in jobs]
+
+
+def load_stage_policy(policy_dir: Path) -> PolicyActor:
+    """A population stage's policy: ``.policy_fns()`` gives deterministic and stochastic actions."""
+    return PolicyActor.load(Path(policy_dir) / POLICY_FILE)
+
+
+def _piece(pieces_dir: Path, k: int) -> Path:
+    return pieces_dir / f"piece_{k:03d}.pt"
+
+
+def _buffer(pieces_dir: Path, k: int) -> Path:
+    return pieces_dir / f"replay_buffer_{k:03d}.npz"
+
+
+def _finished(pieces_dir: Path, n_pieces: int) -> list[dict]:
+    """The records of the pieces a member finished: a prefix, each with its file."""
+    log = pieces_dir / "pieces.json"
+    records = read_json(log) if log.exists() else []
+    done = []
+    for k, record in enumerate(records[:n_pieces]):
+        if not _piece(pieces_dir, k).exists():
+            break
+        done.append(record)
+    return done
+
+
+def _curve(episodes: list[list], start: int, end: int) -> list[list]:
+    """[steps, mean true return, success rate, episodes] over ``CURVE_POINTS`` windows of a piece."""
+    edges = np.linspace(start, end, CURVE_POINTS + 1)
+    steps = np.array([e[0] for e in episodes])
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        window = [e for e, s in zip(episodes, steps) if lo < s <= hi]
+        if window:
+            out.append([int(hi), float(np.mean([e[1] for e in window])), float(np.mean([e[2] for e in window])), len(window)])
+    return out
+
+
+def _train(jobs: list[PolicyJob], rl: RLConfig, settings: SACSettings, desc: str) -> None:
+    pieces = rl.pieces()
+    for job in jobs:
+        job.pieces_dir.mkdir(parents=True, exist_ok=True)
+    records = [_finished(job.pieces_dir, len(pieces)) for job in jobs]
+    start = min(len(r) for r in records)
+    population = Population(jobs[0].task, settings, [job.member() for job in jobs], rl.n_envs, rl.steps)
+    if start:
+        population.load_members([{**torch.load(_piece(job.pieces_dir, start - 1), weights_only=False),
+                                  "buffer": dict(np.load(_buffer(job.pieces_dir, start - 1)))} for job in jobs])
+    bar = Progress(sum(pieces[start:]), f"{desc} ({len(jobs)} {rl.algo} policies, {jobs[0].task})", "step")
+    for k in range(start, len(pieces)):
+        began, first = time.time(), population.num_timesteps
+        episodes = population.train(pieces[k], piece=k, progress=bar.update)
+        seconds = time.time() - began
+        for i, job in enumerate(jobs):
+            if len(records[i]) > k:  # saved before a kill: the same piece, keep its file
+                continue
+            d, state = job.pieces_dir, population.member_state(i)
+            tmp = d / f".buffer_{k:03d}.tmp.npz"
+            np.savez(tmp, **state.pop("buffer"))
+            os.replace(tmp, _buffer(d, k))  # before its piece: no piece lacks its buffer
+            state["policy"] = population.agent.policy_record(i, population.low, population.high)
+            tmp = d / f".piece_{k:03d}.tmp.pt"
+            torch.save(state, tmp)
+            # The record goes first, so every piece file has one; a record without its file is redone.
+            records[i].append({"steps": pieces[k], "num_timesteps": population.num_timesteps, "seconds": seconds,
+                               "population": len(jobs), "curve": _curve(episodes[i], first, population.num_timesteps)})
+            write_json(d / "pieces.json", records[i])
+            os.replace(tmp, _piece(d, k))
+        for job in jobs:  # only once every member has piece k: a resume may need piece k - 1's buffer
+            _buffer(job.pieces_dir, k - 1).unlink(missing_ok=True)
+    bar.close()
+
+
+def _land(job: PolicyJob, rl: RLConfig) -> None:
+    pieces_dir, n = job.pieces_dir, len(rl.pieces())
+
+    def build(out: Path) -> None:
+        records = _finished(pieces_dir, n)
+        check(len(records) == n, f"population member {job.directory.name} has {len(records)} of {n} pieces; rerun to finish it")
+        torch.save(torch.load(_piece(pieces_dir, n - 1), weights_only=False)["policy"], out / POLICY_FILE)
+        if n > 1:  # the stage keeps its pieces (the policy after each chunk), not their buffers
+            shutil.copytree(pieces_dir, out / "pieces", ignore=shutil.ignore_patterns("*.npz"))
+        seconds = sum(r["seconds"] for r in records)
+        write_json(out / "metrics.json", {
+            "seconds": seconds, "steps_per_second": rl.steps / seconds, "config": rl, "backend": "population",
+            "population": max(r["population"] for r in records), "curve": [p for r in records for p in r["curve"]],
+            **({"pieces": records} if n > 1 else {})})
+
+    run_stage(job.root, "policies", job.config(), build)
+    shutil.rmtree(pieces_dir, ignore_errors=True)
