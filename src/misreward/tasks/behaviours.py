@@ -51,26 +51,25 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def _reacher_pd(short: float = 0.0):
-    """Joint-space PD (kp 0.5, kd 0.05) to the 2-link IK solution for the target (the elbow branch
-    nearer the current angles), or for a point ``short`` nearer the base than the target."""
+def reacher_pd(obs: np.ndarray, short: float = 0.0) -> np.ndarray:
+    """Joint-space PD (kp 0.5, kd 0.05) from a Reacher observation to the 2-link IK solution for
+    the target (the elbow branch nearer the current angles), or for a point ``short`` nearer the
+    base than the target."""
     l1, l2 = REACHER_LINKS
+    q, goal, qvel = np.arctan2(obs[2:4], obs[0:2]), np.asarray(obs[4:6], np.float64), obs[6:8]
+    r = np.linalg.norm(goal)
+    goal = goal * max(r - short, 1e-3) / max(r, 1e-9)
+    c2 = np.clip((goal @ goal - l1**2 - l2**2) / (2 * l1 * l2), -1, 1)
+    errors = []
+    for q2 in (np.arccos(c2), -np.arccos(c2)):
+        q1 = np.arctan2(goal[1], goal[0]) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
+        errors.append(_wrap(np.array([q1, q2]) - q))
+    err = min(errors, key=lambda e: np.abs(e).sum())
+    return np.clip(0.5 * err - 0.05 * qvel, -1, 1).astype(np.float32)
 
-    def make(rng):
-        def ctrl(env, obs, t):
-            goal = (env.get_body_com("target") - env.get_body_com("body0"))[:2]
-            r = np.linalg.norm(goal)
-            goal = goal * max(r - short, 1e-3) / max(r, 1e-9)
-            c2 = np.clip((goal @ goal - l1**2 - l2**2) / (2 * l1 * l2), -1, 1)
-            q = env.data.qpos[:2]
-            errors = []
-            for q2 in (np.arccos(c2), -np.arccos(c2)):
-                q1 = np.arctan2(goal[1], goal[0]) - np.arctan2(l2 * np.sin(q2), l1 + l2 * np.cos(q2))
-                errors.append(_wrap(np.array([q1, q2]) - q))
-            err = min(errors, key=lambda e: np.abs(e).sum())
-            return np.clip(0.5 * err - 0.05 * env.data.qvel[:2], -1, 1).astype(np.float32)
-        return ctrl
-    return make
+
+def _reacher_pd(short: float = 0.0):
+    return lambda rng: (lambda env, obs, t: reacher_pd(obs, short))
 
 
 REACHER = {
