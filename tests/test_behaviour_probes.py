@@ -104,6 +104,14 @@ def test_cli_probe(tmp_path, capsys):
     assert cli.main(args) == 0
     table = capsys.readouterr().out
     assert "| hold_still |" in table and "no reference" in table
+    # a rewards stage finds its own dataset through its config.json
+    stage = tmp_path / "stages" / "rewards" / "abc"
+    model.save(stage)
+    (stage / "config.json").write_text(json.dumps({"stage": "rewards", "config": {"dataset": "d1"}}))
+    (tmp_path / "stages" / "datasets" / "d1").mkdir(parents=True)
+    data.save(tmp_path / "stages" / "datasets" / "d1" / "train.npz")
+    assert cli.main(["probe", "--reward", str(stage), "--task", "reacher", "--episodes", "1", "--behaviours", "hold_still", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["reference"]["source"] == "dataset best 10%"
     assert cli.main(args + ["--task", "feeding"]) == 2
     assert "does not have" in capsys.readouterr().err
 

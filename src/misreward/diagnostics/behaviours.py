@@ -8,12 +8,13 @@ next to a *reference*: the expert's rollouts, or, when none is given, the datase
 trajectories by true return (the top ``top`` fraction, at least one).
 
     behaviour_probe(task, reward_fn, columns, expert=None, dataset=None, episodes=5, seed=0,
-                    behaviours=None, policies=None, top=0.1) -> dict
+                    behaviours=None, policies=None, top=0.1, expert_name="expert") -> dict
 
 * ``task``: task name or ``TaskSpec``; ``reward_fn``: the learned per-step reward on the selected
   columns, (n, D_sel) -> (n,) (``RewardModel.predict`` fits); ``columns``: those columns, as
   names (a model's ``feature_names``), a feature-set name, or indices into the task's features.
-* ``expert`` / ``dataset``: ``Trajectories`` over the task's full features; ``policies``: more
+* ``expert`` (called ``expert_name``) / ``dataset``: ``Trajectories`` over the task's full
+  features; ``behaviours``: a subset of the task's (``random`` always runs); ``policies``: more
   named ``Trajectories`` (e.g. PREF's rollouts) scored and ranked the same way, never flagged.
 * Returns ``behaviours``: per behaviour ``learned_return``, ``true_return``, ``success`` (means
   over episodes), ``learned_rank`` / ``true_rank`` among the behaviours (1 = highest),
@@ -113,7 +114,7 @@ def _check_trajectories(traj, spec, what: str) -> None:
 def behaviour_probe(task, reward_fn: Callable[[np.ndarray], np.ndarray], columns, expert: Trajectories | None = None,
                     dataset: Trajectories | None = None, episodes: int = 5, seed: int = 0,
                     behaviours: Sequence[str] | None = None, policies: dict[str, Trajectories] | None = None,
-                    top: float = 0.1) -> dict:
+                    top: float = 0.1, expert_name: str = "expert") -> dict:
     """Score the task's scripted behaviours under a learned and the true reward (module docstring)."""
     spec = tasks.get(task) if isinstance(task, str) else task
     table = scripted.get(spec.name)
@@ -129,7 +130,7 @@ def behaviour_probe(task, reward_fn: Callable[[np.ndarray], np.ndarray], columns
     ref = None
     if expert is not None:
         _check_trajectories(expert, spec, "the expert's rollouts")
-        ref = {"source": "expert", **_score(reward_fn, expert, cols)}
+        ref = {"source": expert_name, **_score(reward_fn, expert, cols)}
     elif dataset is not None:
         _check_trajectories(dataset, spec, "the dataset")
         ref = {"source": f"dataset best {top:.0%}", **_score(reward_fn, best_trajectories(dataset, top), cols)}

@@ -147,9 +147,8 @@ def _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, b
 
     t = time.perf_counter()  # scripted behaviours in the real env, against GT's rollouts, PREF's beside them
     res["behaviours"] = _guard(lambda: behaviour_probe(spec, model.predict, names, expert=gt, policies={"PREF": pref},
-                                                       episodes=probe_episodes, seed=seed), "behaviour probe")
+                                                       episodes=probe_episodes, seed=seed, expert_name="GT"), "behaviour probe")
     if "error" not in res["behaviours"]:
-        res["behaviours"]["reference"]["source"] = "GT"
         res["figures"]["behaviours"] = _save(behaviour_figure(
             res["behaviours"], f"{row['feature_set']} seed {row['seed']}: scripted behaviours"), out / f"{prefix}_behaviours.png")
     timings["behaviours"] = time.perf_counter() - t
