@@ -24,6 +24,7 @@ from misreward import tasks
 from misreward.errors import MisrewardError, check
 from misreward.policy.population.batched import BatchedMLP, rows, stacked_state
 from misreward.policy.wrappers import RewardFn
+from misreward.threads import torch_threads
 
 LOG_STD_MIN, LOG_STD_MAX = -20, 2  # SB3's clamp
 POLICY_FORMAT = "misreward.population_sac"
@@ -253,6 +254,10 @@ class Population:
         it, noise and replay sampling draw from generators seeded by it; so a piece continued from a
         saved state is the same as in an unbroken run, and a member trains as it would alone.
         Returns each member's finished episodes as [num_timesteps, true return, success]."""
+        with torch_threads():
+            return self._train(steps, piece, progress)
+
+    def _train(self, steps: int, piece: int, progress: Callable[[int], None] | None) -> list[list]:
         s, k, n = self.settings, len(self.members), self.n_envs
         gens = [_generator(m.seed, piece, 1) for m in self.members]
         rngs = [np.random.default_rng([m.seed, piece, 2]) for m in self.members]

@@ -31,7 +31,6 @@ from misreward.policy.algorithms import RLConfig
 from misreward.policy.population.sac import Member, PolicyActor, Population, SACSettings
 from misreward.progress import Progress
 from misreward.reward.model import RewardModel
-from misreward.threads import torch_threads
 
 POLICY_FILE = "policy.pt"
 CURVE_POINTS = 10  # learning-curve points per piece
@@ -79,8 +78,7 @@ def train_population(jobs: list[PolicyJob], desc: str = "RL population") -> list
     todo = [job for job in unique if not is_done(job.directory)]
     if todo:
         settings = SACSettings.from_kwargs(rl.kwargs)  # bad settings fail before any env starts
-        with torch_threads():
-            _train(todo, rl, settings, desc)
+        _train(todo, rl, settings, desc)
     for job in todo:
         _land(job, rl)
     return [job.directory for job in jobs]

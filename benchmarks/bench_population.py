@@ -1,0 +1,102 @@
+"""Population SAC against SB3 on Reacher, in one run: env steps per CPU-second per policy at K = 1,
+3, 9 for each network width (same settings both ways: 4 envs, one update per vector step, batch 256,
+learning_starts 1000), then a learning-curve check: the same seeds trained both ways, each final
+policy's deterministic true return and success on the same evaluation episodes.
+
+Rates are per CPU-second of this process (one torch thread, envs stepped in-process), so that a
+machine shared with other jobs still gives comparable figures; wall-clock rates are printed beside.
+
+    python benchmarks/bench_population.py [--updates 1500] [--widths 100 256] [--ks 1 3 9]
+                                          [--curve-steps 60000] [--curve-width 100] [--seeds 0 1 2]
+"""
+
+import argparse
+import tempfile
+import time
+
+import numpy as np
+
+from common import machine
+from misreward.evaluation.policy_eval import evaluate_policy, summarize
+from misreward.policy.algorithms import DEFAULT_KWARGS, DEFAULT_N_ENVS, RLConfig, policy_fn, train_policy
+from misreward.policy.population.sac import Member, PolicyActor, Population, SACSettings
+
+TASK = "reacher"
+
+
+def kwargs(width: int) -> dict:
+    return {"policy_kwargs": {"net_arch": [width, width]}}
+
+
+def population(width: int, seeds, steps: int) -> Population:
+    settings = SACSettings.from_kwargs({**DEFAULT_KWARGS["sac"], **kwargs(width)})
+    return Population(TASK, settings, [Member(s) for s in seeds], DEFAULT_N_ENVS["sac"], steps)
+
+
+def timed(fn) -> tuple[float, float]:
+    """(CPU seconds, wall seconds) of ``fn()``."""
+    cpu, wall = time.process_time(), time.time()
+    fn()
+    return time.process_time() - cpu, time.time() - wall
+
+
+def sb3_rate(width: int, steps: int) -> tuple[float, float]:
+    cpu, wall = timed(lambda: train_policy(TASK, RLConfig("sac", steps, kwargs=kwargs(width)), 0, tempfile.mkdtemp(), desc=f"SB3 [{width}]"))
+    return steps / cpu, steps / wall
+
+
+def population_rate(width: int, k: int, steps: int) -> tuple[float, float]:
+    cpu, wall = timed(lambda: population(width, range(k), steps).train(steps))  # construction counts, as in SB3's
+    return steps / cpu, steps / wall
+
+
+def evaluate(fn, seed: int, episodes: int) -> dict:
+    return summarize(evaluate_policy(TASK, fn, episodes, seed=10_000 + seed))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--updates", type=int, default=1500, help="gradient updates per throughput run")
+    ap.add_argument("--widths", type=int, nargs="+", default=[100, 256])
+    ap.add_argument("--ks", type=int, nargs="+", default=[1, 3, 9])
+    ap.add_argument("--curve-steps", type=int, default=60_000, help="0 skips the learning-curve check")
+    ap.add_argument("--curve-width", type=int, default=100)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--episodes", type=int, default=50)
+    args = ap.parse_args()
+    print(f"machine: {machine()}", flush=True)
+    steps = DEFAULT_KWARGS["sac"]["learning_starts"] + args.updates * DEFAULT_N_ENVS["sac"]
+    print(f"throughput: Reacher SAC, {steps} env steps per policy ({args.updates} updates), one torch thread", flush=True)
+    sb3 = {}
+    for width in args.widths:
+        sb3[width], wall = sb3_rate(width, steps)
+        print(f"  [{width},{width}] SB3          {sb3[width]:6.0f} env steps per CPU-s per policy (wall: {wall:.0f}/s)", flush=True)
+        for k in args.ks:
+            rate, wall = population_rate(width, k, steps)
+            vs = ", ".join(f"{rate / sb3[w]:.1f}x SB3 [{w},{w}]" for w in sorted(sb3))
+            print(f"  [{width},{width}] population K={k} {rate:6.0f} env steps per CPU-s per policy ({k * rate:.0f} total; "
+                  f"wall: {wall:.0f}/s per policy): {vs}", flush=True)
+    if not args.curve_steps:
+        return
+    w = args.curve_width
+    print(f"learning curves: Reacher SAC [{w},{w}], {args.curve_steps} steps, true reward, seeds {args.seeds}; "
+          f"final deterministic policy on {args.episodes} episodes", flush=True)
+    models, cpu = {}, {"SB3": 0.0}
+    for seed in args.seeds:
+        seconds, _ = timed(lambda: models.setdefault(seed, train_policy(
+            TASK, RLConfig("sac", args.curve_steps, kwargs=kwargs(w)), seed, tempfile.mkdtemp(), desc=f"SB3 seed {seed}")[0]))
+        cpu["SB3"] += seconds
+    pop = population(w, args.seeds, args.curve_steps)
+    cpu["population"], _ = timed(lambda: pop.train(args.curve_steps))
+    policies = {"SB3": [policy_fn(models[s]) for s in args.seeds],
+                "population": [PolicyActor(pop.agent.policy_record(i, pop.low, pop.high)).policy_fns()[0] for i in range(len(args.seeds))]}
+    for name, fns in policies.items():
+        rows = [evaluate(fn, seed, args.episodes) for fn, seed in zip(fns, args.seeds)]
+        returns, success = np.array([r["true_return"] for r in rows]), np.array([r["success"] for r in rows])
+        per_seed = ", ".join(f"{r:.2f}/{s:.2f}" for r, s in zip(returns, success))
+        print(f"  {name:10s} true return {returns.mean():7.2f} ± {returns.std():.2f}, success {success.mean():.2f} "
+              f"(per seed return/success: {per_seed}); training {cpu[name] / 60:.1f} CPU-min", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,120 @@
+"""Population SAC for real on Reacher at tiny sizes: members train exactly as they would alone, each
+on its own reward; stages land per member with their own hashes; a SIGKILLed run resumes every
+member from its last finished piece and ends with the policies of an unbroken run."""
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from misreward import pipeline, tasks
+from misreward.artifacts import config_hash, read_json
+from misreward.errors import MisrewardError
+from misreward.policy.algorithms import RLConfig
+from misreward.policy.population.sac import Member, Population, SACSettings
+from misreward.policy.population.stages import PolicyJob, load_stage_policy, train_population
+from misreward.reward.model import RewardModel
+
+TINY = {"learning_starts": 100, "batch_size": 32, "policy_kwargs": {"net_arch": [16, 16]}}
+RL = RLConfig("sac", 600, 2, TINY, chunk_steps=200, backend="population")  # three pieces
+
+
+def _actor(population: Population, i: int) -> torch.Tensor:
+    return torch.cat([v.flatten() for v in population.agent.member_state(i).values()])
+
+
+def _policy(stage) -> torch.Tensor:
+    return torch.cat([v.flatten() for v in torch.load(stage / "policy.pt", weights_only=False)["actor"].values()])
+
+
+def test_a_member_trains_as_it_would_alone_and_on_its_own_reward():
+    settings = SACSettings.from_kwargs(TINY)
+    alone = Population("reacher", settings, [Member(1)], 2, 400)
+    alone.train(400)
+    seven = lambda features: np.full(len(features), 7.0, np.float32)  # noqa: E731
+    together = Population("reacher", settings, [Member(0), Member(1), Member(2, seven, np.arange(3))], 2, 400)
+    episodes = together.train(400)
+    # Seed 1's weights, Adam moments and steps are its own, whoever else trains beside it.
+    assert torch.allclose(_actor(alone, 0), _actor(together, 1), atol=1e-6)
+    assert not torch.allclose(_actor(together, 0), _actor(together, 1))
+    rewards = together.buffer.data["reward"][:, :together.buffer.size]
+    assert (rewards[2] == 7).all() and (rewards[:2] < 0).all()  # the learned reward vs Reacher's true one
+    assert [len(e) for e in episodes] == [8, 8, 8] and all(e[1] < 0 for e in episodes[2])  # logged returns are true ones
+
+
+@pytest.fixture(scope="module")
+def landed(tmp_path_factory):
+    root = tmp_path_factory.mktemp("population")
+    reward = root / "rewards" / "r0"
+    RewardModel(tasks.get("reacher").selected_columns("causal"), (8,)).save(reward)
+    jobs = [PolicyJob(root, "reacher", RL, 0), PolicyJob(root, "reacher", RL, 0, reward)]
+    return root, jobs, train_population(jobs)
+
+
+def test_each_member_lands_as_its_own_policy_stage(landed):
+    root, jobs, dirs = landed
+    assert [d.name for d in dirs] == [config_hash(pipeline.policy_config("reacher", RL, 0, r)) for r in (None, "r0")]
+    for d in dirs:
+        assert read_json(d / "config.json")["config"]["rl"]["backend"] == "population"
+        metrics = read_json(d / "metrics.json")
+        assert metrics["population"] == 2 and metrics["steps_per_second"] > 0 and metrics["curve"]
+        assert [p["num_timesteps"] for p in read_json(d / "pieces" / "pieces.json")] == [200, 400, 600]
+        assert not list((d / "pieces").glob("*.npz"))  # the stage keeps policies, not replay buffers
+    assert not list((root / "policies").glob(".*"))
+    det, stochastic = load_stage_policy(dirs[1]).policy_fns(seed=0)
+    obs = np.zeros((5, 10), np.float32)
+    assert det(obs).shape == (5, 2) and np.ptp(det(obs), axis=0).max() == 0 and np.ptp(stochastic(obs), axis=0).min() > 0
+    assert not np.allclose(det(obs), load_stage_policy(dirs[0]).policy_fns()[0](obs))
+    assert train_population(jobs) == dirs  # cached: nothing trains again
+
+
+def test_a_sigkilled_population_resumes_every_member_from_its_last_piece(landed, tmp_path):
+    _, _, unbroken = landed
+    root = tmp_path / "killed"
+    reward = root / "rewards" / "r0"
+    reward.mkdir(parents=True)
+    for f in (unbroken[0].parent.parent / "rewards" / "r0").iterdir():
+        (reward / f.name).write_bytes(f.read_bytes())
+    jobs = [PolicyJob(root, "reacher", RL, 0), PolicyJob(root, "reacher", RL, 0, reward)]
+    code = (f"from pathlib import Path; from misreward.policy.algorithms import RLConfig; "
+            f"from misreward.policy.population.stages import PolicyJob, train_population; "
+            f"rl = RLConfig('sac', 600, 2, {TINY!r}, 200, 'population'); r = Path({str(root)!r}); "
+            f"train_population([PolicyJob(r, 'reacher', rl, 0), PolicyJob(r, 'reacher', rl, 0, r / 'rewards' / 'r0')])")
+    job = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.DEVNULL)
+    second = jobs[1].pieces_dir / "piece_001.pt"
+    deadline = time.time() + 120
+    while not second.exists() and time.time() < deadline and job.poll() is None:
+        time.sleep(0.02)
+    job.kill()
+    job.wait()
+    assert second.exists() and not jobs[0].directory.exists()
+    kept = second.stat().st_mtime_ns
+    again = train_population(jobs)
+    assert (again[1] / "pieces" / "piece_001.pt").stat().st_mtime_ns == kept  # not trained again
+    assert [d.name for d in again] == [d.name for d in unbroken]
+    for a, b in zip(again, unbroken):
+        assert torch.equal(_policy(a), _policy(b))
+
+
+def test_default_backend_keeps_stage_hashes():
+    before = {"algo": "sac", "steps": 600, "n_envs": 2, "kwargs": TINY}
+    assert RLConfig("sac", 600, 2, TINY).record() == before
+    assert config_hash({"rl": RLConfig("sac", 600, 2, TINY, backend="sb3")}) == config_hash({"rl": before})
+    assert RLConfig("sac", 600, 2, TINY, backend="population").record() == {**before, "backend": "population"}
+
+
+@pytest.mark.parametrize("jobs, message", [
+    ([PolicyJob("r", "reacher", RLConfig("sac", 600, 2, TINY), 0)], "trains RLConfig\\(backend='population'\\)"),
+    ([PolicyJob("r", "reacher", RL, 0), PolicyJob("r", "reacher", RLConfig("sac", 900, 2, TINY, 200, "population"), 1)],
+     "a population shares task and RL config"),
+    ([PolicyJob("r", "reacher", RLConfig("ppo", 600, backend="population"), 0)], "SAC only so far"),
+    ([PolicyJob("r", "reacher", RLConfig("sac", 600, kwargs={"use_sde": True}, backend="population"), 0)],
+     "does not support SAC settings use_sde"),
+    ([PolicyJob("r", "reacher", RLConfig("sac", 600, backend="jax"), 0)], "unknown RL backend 'jax'"),
+])
+def test_bad_population_jobs_fail_in_one_line(jobs, message):
+    with pytest.raises(MisrewardError, match=message):
+        train_population(jobs)
