@@ -123,7 +123,8 @@ def behaviour_probe(task, reward_fn: Callable[[np.ndarray], np.ndarray], columns
     names = list(table) if behaviours is None else list(dict.fromkeys(["random", *behaviours]))
     unknown = [n for n in names if n not in table]
     check(not unknown, f"unknown behaviour {', '.join(unknown)} for task {spec.name}; its behaviours: {', '.join(table)}")
-    scores = {n: _score(reward_fn, rollout_behaviour(spec, table[n], int(episodes), seed, i), cols) for i, n in enumerate(names)}
+    order = list(table)  # a behaviour's noise stream follows its place in the task's table, not in the subset
+    scores = {n: _score(reward_fn, rollout_behaviour(spec, table[n], int(episodes), seed, order.index(n)), cols) for n in names}
     for n in names:
         scores[n]["description"] = table[n].description
 
