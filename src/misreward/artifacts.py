@@ -1,22 +1,36 @@
 """Artifacts on disk: every stage writes into its own directory, atomically, next to the config
 that made it. A stage's directory is named by a hash of that config, so a rerun (or another run
-that needs the same expert or dataset) finds it finished and reuses it."""
+that needs the same expert or dataset) finds it finished and reuses it.
+
+Nothing on disk is trusted blindly: a finished stage carries a manifest (each file's size and
+SHA-256, and the config's hash). On reuse the config's hash and the files' sizes are checked
+always, their digests with ``--verify`` (``MISREWARD_VERIFY=1``, inherited by Ray workers) or
+when a load from the stage fails; a stage that fails is moved aside (``.HASH.bad-*``, never
+deleted) and rebuilt. Everything written gets the same mode, that of the umask."""
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import shutil
 import socket
 import tempfile
+import time
+from contextlib import contextmanager
 from dataclasses import fields, is_dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
+from misreward.errors import MisrewardError, check
+
+log = logging.getLogger("misreward")
 CONFIG_FILE = "config.json"
 DONE_FILE = "DONE"
 OWNER_FILE = "OWNER"  # "host pid" of the process building a temporary stage directory
+MANIFEST_FILE = "MANIFEST.json"  # {"config_hash", "files": {relative path: {"size", "sha256"}}}
+VERIFY_ENV = "MISREWARD_VERIFY"  # "1": check reused stages' digests, not only their sizes
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -40,15 +54,41 @@ def config_hash(config: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def set_modes(path: Path) -> None:
+    """Give ``path`` (a file, or a tree) the modes a plain ``open``/``mkdir`` would: temporary files
+    and directories are created 0600/0700, and a stage half of those would be unreadable to the
+    other users of a shared disk."""
+    mask, path = _umask(), Path(path)
+    os.chmod(path, (0o777 if path.is_dir() else 0o666) & ~mask)
+    if path.is_dir():
+        for top, dirs, files in os.walk(path):
+            for d in dirs:
+                os.chmod(os.path.join(top, d), 0o777 & ~mask)
+            for f in files:
+                if not os.path.islink(os.path.join(top, f)):
+                    os.chmod(os.path.join(top, f), 0o666 & ~mask)
+
+
 def write_json(path: Path, data: Any) -> None:
     """Write JSON atomically (temp file + rename), so readers never see half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(to_jsonable(data), f, indent=2, sort_keys=False)
-        f.write("\n")
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(to_jsonable(data), f, indent=2, sort_keys=False)
+            f.write("\n")
+        set_modes(Path(tmp))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def read_json(path: Path) -> Any:
@@ -64,15 +104,107 @@ def is_done(directory: Path) -> bool:
     return (Path(directory) / DONE_FILE).exists()
 
 
+def _digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _stage_files(directory: Path) -> list[Path]:
+    skip = {DONE_FILE, MANIFEST_FILE, OWNER_FILE}
+    return sorted(p for p in Path(directory).rglob("*") if p.is_file() and not p.is_symlink()
+                  and p.relative_to(directory).as_posix() not in skip)
+
+
+def write_manifest(directory: Path, config: Any) -> None:
+    directory = Path(directory)
+    files = {p.relative_to(directory).as_posix(): {"size": p.stat().st_size, "sha256": _digest(p)}
+             for p in _stage_files(directory)}
+    write_json(directory / MANIFEST_FILE, {"config_hash": config_hash(config), "files": files})
+
+
+def verify_requested() -> bool:
+    return os.environ.get(VERIFY_ENV, "") not in ("", "0")
+
+
+def stage_problem(directory: Path, digests: bool = False) -> str | None:
+    """What is wrong with a finished stage directory, or None. Always checks that ``config.json``
+    hashes to the directory's name and that the manifest's files exist with their sizes; with
+    ``digests``, their SHA-256 too. A stage built before manifests existed is checked by its config alone."""
+    directory = Path(directory)
+    try:
+        record = read_json(directory / CONFIG_FILE)
+        ok = isinstance(record, dict) and config_hash(record.get("config")) == directory.name
+    except (OSError, ValueError) as e:
+        return f"{CONFIG_FILE} is unreadable ({type(e).__name__})"
+    if not ok:
+        return f"{CONFIG_FILE} does not hash to the directory's name (edited or damaged)"
+    try:
+        manifest = read_json(directory / MANIFEST_FILE)
+        files, named = dict(manifest["files"]), manifest["config_hash"]
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, KeyError, TypeError):
+        return f"{MANIFEST_FILE} is unreadable"
+    if named != directory.name:
+        return f"{MANIFEST_FILE} names another config"
+    for rel, entry in files.items():
+        path = directory / rel
+        if not path.is_file():
+            return f"{rel} is missing"
+        if path.stat().st_size != entry["size"]:
+            return f"{rel} has {path.stat().st_size} bytes, its manifest {entry['size']}"
+        if digests and _digest(path) != entry["sha256"]:
+            return f"{rel} differs from its SHA-256 in the manifest"
+    return None
+
+
+def move_aside(directory: Path) -> Path | None:
+    """Rename a damaged stage to ``.HASH.bad-TIME`` beside it (kept for inspection); None when
+    another process moved it first."""
+    directory = Path(directory)
+    aside = directory.with_name(f".{directory.name}.bad-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}")
+    try:
+        os.rename(directory, aside)
+    except FileNotFoundError:
+        return None
+    return aside
+
+
+def load_error(directory: Path, what: str, error: BaseException) -> MisrewardError:
+    """The one-line error for a load from ``directory`` that failed with ``error``. A finished
+    stage is then checked in full: a damaged (or pre-manifest) one is moved aside, so the
+    rerun the message asks for rebuilds it; an intact one is left alone."""
+    directory = Path(directory)
+    reason = f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}".rstrip(": ")
+    if not is_done(directory):
+        return MisrewardError(f"cannot load {what} from {directory} ({reason})")
+    problem = stage_problem(directory, digests=True)
+    if problem is None and (directory / MANIFEST_FILE).exists():
+        return MisrewardError(f"cannot load {what} from stage {directory} ({reason}), although its files match their "
+                              f"manifest: it was written by an incompatible version; move it aside to rebuild it")
+    aside = move_aside(directory)
+    return MisrewardError(f"{what} in stage {directory} is damaged ({problem or reason}); moved it aside to "
+                          f"{aside.name if aside else 'a .bad- sibling'}: rerun to rebuild it")
+
+
 def run_stage(root: Path, stage: str, config: Any, build: Callable[[Path], None]) -> Path:
     """Return the finished directory of ``stage`` for ``config``, building it first if needed.
 
     ``build(tmp_dir)`` writes the stage's files into a fresh temporary directory, which is renamed
-    into place only once complete; an interrupted build leaves nothing that looks finished.
+    into place only once complete (with its manifest); an interrupted build leaves nothing that
+    looks finished. A finished stage that fails ``stage_problem`` is moved aside and rebuilt.
     """
     final = stage_dir(root, stage, config)
     if is_done(final):
-        return final
+        problem = stage_problem(final, digests=verify_requested())
+        if problem is None:
+            return final
+        aside = move_aside(final)
+        log.warning("stage %s/%s failed verification (%s); moved aside to %s, rebuilding it", stage, final.name,
+                    problem, aside.name if aside else "a .bad- sibling")
     final.parent.mkdir(parents=True, exist_ok=True)
     remove_dead_builds(final)
     tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.tmp-"))
@@ -81,7 +213,9 @@ def run_stage(root: Path, stage: str, config: Any, build: Callable[[Path], None]
         write_json(tmp / CONFIG_FILE, {"stage": stage, "config": config})
         build(tmp)
         (tmp / OWNER_FILE).unlink()
+        write_manifest(tmp, config)
         (tmp / DONE_FILE).write_text("")
+        set_modes(tmp)
         if is_done(final):  # another process finished the same stage meanwhile: keep theirs
             return final
         if final.exists():  # an unfinished leftover
@@ -91,6 +225,31 @@ def run_stage(root: Path, stage: str, config: Any, build: Callable[[Path], None]
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return final
+
+
+@contextmanager
+def atomic_dir(final: Path, marker: str, what: str) -> Iterator[Path]:
+    """Write a directory-valued output whole: yield a temporary sibling, and only once the block
+    has filled it, swap it in for ``final``. An existing ``final`` is replaced only when it holds
+    a previous output (its ``marker`` file) or nothing, so no other directory is ever lost; an
+    interrupted write leaves the old output as it was."""
+    final = Path(final)
+    check(not final.exists() or final.is_dir(), f"{final} exists and is not a directory; give a directory path")
+    check(not final.is_dir() or (final / marker).exists() or not any(final.iterdir()),
+          f"{final} is a directory that holds something other than {what}; give a new or empty directory")
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.tmp-"))
+    old = final.with_name(f".{final.name}.old-{os.getpid()}")
+    try:
+        yield tmp
+        set_modes(tmp)
+        if final.exists():
+            os.rename(final, old)
+        os.rename(tmp, final)
+        shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _pid_alive(pid: int) -> bool:

@@ -10,8 +10,10 @@ import argparse
 import importlib
 import json
 import logging
+import os
 import sys
 
+from misreward.artifacts import VERIFY_ENV
 from misreward.errors import MisrewardError
 
 COMMAND_MODULES = [
@@ -21,6 +23,7 @@ COMMAND_MODULES = [
     "misreward.diagnostics.commands",
     "misreward.teachers.commands",
     "misreward.reports.commands",
+    "misreward.evaluation.check",
 ]
 
 
@@ -39,21 +42,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+STAGE_COMMANDS = ("demo", "run", "study")  # the commands that build cached stages
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    if getattr(args, "verify", False):  # through the environment, so Ray workers check reused stages too
+        os.environ[VERIFY_ENV] = "1"
     try:
         result = args.func(args)
-    except MisrewardError as e:
+    except (MisrewardError, OSError) as e:  # bad input, or a missing / unwritable path or a full disk
         if args.verbose:
             raise
-        print(f"misreward: error: {e}", file=sys.stderr)
+        print(f"misreward: error: {_one_line(e)} (-v for the traceback)" if isinstance(e, OSError) else
+              f"misreward: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("misreward: interrupted; finished stages are kept and reused on rerun", file=sys.stderr)
+        kept = "; finished stages are kept and reused on rerun" if args.command in STAGE_COMMANDS else ""
+        print(f"misreward: interrupted{kept}", file=sys.stderr)
         return 130
     return 0 if result is None else int(result)
+
+
+def _one_line(e: OSError) -> str:
+    """``No space left on device: /path`` (the OS's words and the path), not a traceback."""
+    where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f is not None)
+    return f"{e.strerror or type(e).__name__}{': ' + where if where else ''}"
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from misreward.artifacts import atomic_dir, set_modes
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError, check
 
@@ -108,6 +109,7 @@ def save(dataset: PreferenceDataset, path: Path | str) -> Path:
     """Write ``dataset`` to ``path`` atomically (temp file + rename); returns the path."""
     dataset.validate()
     path = Path(path)
+    check(not path.is_dir(), f"{path} is a directory; give a file name for the dataset (e.g. {path / 'prefs.npz'})")
     path.parent.mkdir(parents=True, exist_ok=True)
     tr = dataset.trajectories
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -121,6 +123,7 @@ def save(dataset: PreferenceDataset, path: Path | str) -> Path:
                 split=dataset.split, origin=dataset.origin, offset=dataset.offset,
                 pairs=dataset.pairs, labels=dataset.labels, teacher=np.array(dataset.teacher),
                 seed=np.array(dataset.seed, np.int64), n_skipped=np.array(dataset.n_skipped, np.int64))
+        set_modes(Path(tmp))
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -180,17 +183,16 @@ EXPORTED = ("pairs", "labels", "features", "rewards", "lengths", "split")
 
 def export_arrays(dataset: PreferenceDataset, directory: Path | str) -> dict[str, Path]:
     """Write ``pairs.npy`` (P, 2) int64, ``labels.npy`` (P,) float32 and, for convenience,
-    ``features.npy``, ``rewards.npy``, ``lengths.npy`` and ``split.npy`` (unicode) into ``directory``."""
+    ``features.npy``, ``rewards.npy``, ``lengths.npy`` and ``split.npy`` (unicode) into ``directory``,
+    whole: an earlier export there is replaced only once the new one is complete."""
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     tr = dataset.trajectories
     arrays = {"pairs": dataset.pairs, "labels": dataset.labels, "features": tr.features, "rewards": tr.rewards,
               "lengths": tr.lengths, "split": dataset.split}
-    out = {}
-    for name in EXPORTED:
-        out[name] = directory / f"{name}.npy"
-        np.save(out[name], arrays[name], allow_pickle=False)
-    return out
+    with atomic_dir(directory, "pairs.npy", "exported arrays") as tmp:
+        for name in EXPORTED:
+            np.save(tmp / f"{name}.npy", arrays[name], allow_pickle=False)
+    return {name: directory / f"{name}.npy" for name in EXPORTED}
 
 
 def _read_npy(path: Path, what: str) -> np.ndarray:

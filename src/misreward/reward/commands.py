@@ -7,6 +7,7 @@ from pathlib import Path
 from misreward.errors import MisrewardError
 from misreward.reward.arrays import eval_on_arrays, load_array, read_feature_names, train_on_arrays
 from misreward.reward.train import RewardConfig
+from misreward.validation import check_fields, check_value
 
 
 def parse_hidden(text: str) -> tuple[int, ...]:
@@ -34,18 +35,21 @@ def add_reward_options(p) -> None:
 
 
 def reward_config(args) -> RewardConfig:
-    if args.batch_pairs < 1 or args.max_epochs < 1 or args.patience < 1 or args.lr <= 0 or args.weight_decay < 0:
-        raise MisrewardError("--batch-pairs, --max-epochs, --patience must be >= 1, --lr > 0 and --weight-decay >= 0")
-    return RewardConfig(parse_hidden(args.hidden), args.lr, args.weight_decay, args.batch_pairs,
-                        args.max_epochs, args.patience, not args.no_normalize)
+    config = RewardConfig(parse_hidden(args.hidden), args.lr, args.weight_decay, args.batch_pairs,
+                          args.max_epochs, args.patience, not args.no_normalize)
+    check_fields(config, "reward")
+    return config
 
 
 def _train(args) -> None:
     from misreward.cli import print_json
 
+    config = reward_config(args)  # every setting before reading any data
+    check_value("seed", args.seed)
+    check_value("val_frac", args.val_frac)
     features, rewards = load_array(args.features, "features"), load_array(args.rewards, "rewards")
     names = read_feature_names(args.feature_names, features.shape[-1]) if features.ndim == 3 else None
-    metrics = train_on_arrays(features, rewards, args.out, args.val_frac, args.seed, reward_config(args), names, args.teacher)
+    metrics = train_on_arrays(features, rewards, args.out, args.val_frac, args.seed, config, names, args.teacher)
     print_json({k: v for k, v in metrics.items() if k not in ("history", "val_trajectories")})
 
 

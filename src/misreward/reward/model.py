@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from misreward.artifacts import is_done, load_error, set_modes, write_json
 from misreward.errors import MisrewardError, check
 
 MODEL_FILE, META_FILE = "reward_model.pt", "reward_model.json"
@@ -24,16 +25,24 @@ MODEL_FILE, META_FILE = "reward_model.pt", "reward_model.json"
 
 class RewardModel(nn.Module):
     def __init__(self, feature_names: Sequence[str], hidden: Sequence[int] = (128, 64),
-                 mean: np.ndarray | None = None, std: np.ndarray | None = None):
+                 mean: np.ndarray | None = None, std: np.ndarray | None = None, output_bias: bool = True):
         super().__init__()
         self.feature_names = list(feature_names)
+        check(all(isinstance(n, str) and n for n in self.feature_names), f"feature names must be non-empty strings; got {self.feature_names[:5]}")
+        dup = sorted({n for n in self.feature_names if self.feature_names.count(n) > 1})
+        check(not dup, f"duplicate feature names {dup[:5]}; give every column its own name")
+        for what, v in (("mean", mean), ("std", std)):  # features near float32's range overflow the standardisation
+            check(v is None or bool(np.isfinite(v).all()), f"the input standardisation's {what} is not finite: the features "
+                  f"are too large (or not finite) to standardise; rescale them or train with --no-normalize")
+        check(std is None or bool((np.asarray(std) > 0).all()), "the input standardisation's std must be > 0")
         self.hidden = [int(h) for h in hidden]
         d = len(self.feature_names)
         layers: list[nn.Module] = []
         for h in self.hidden:
             layers += [nn.Linear(d, h), nn.LeakyReLU()]
             d = h
-        layers.append(nn.Linear(d, 1))
+        self.output_bias = bool(output_bias)  # False: the paper's network, no bias on the output layer
+        layers.append(nn.Linear(d, 1, bias=self.output_bias))
         self.net = nn.Sequential(*layers)
         n = len(self.feature_names)
         self.register_buffer("mean", torch.as_tensor(np.zeros(n) if mean is None else mean, dtype=torch.float32))
@@ -63,27 +72,45 @@ class RewardModel(nn.Module):
 
     # -- persistence ---------------------------------------------------------------------------
     def save(self, directory: Path) -> None:
+        """Write the weights and their metadata into ``directory`` (each file atomically). To replace
+        a whole model directory at once, write into ``artifacts.atomic_dir`` (as ``reward train`` does)."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         meta = {"format": "misreward.reward_model", "version": 1,
-                "feature_names": self.feature_names, "hidden": self.hidden}
+                "feature_names": self.feature_names, "hidden": self.hidden,
+                **({} if self.output_bias else {"output_bias": False})}  # older files lack it: bias
         fd, tmp = tempfile.mkstemp(dir=directory, suffix=".pt")
         os.close(fd)
-        torch.save(self.state_dict(), tmp)
-        os.replace(tmp, directory / MODEL_FILE)
-        (directory / META_FILE).write_text(json.dumps(meta, indent=2))
+        try:
+            torch.save(self.state_dict(), tmp)
+            set_modes(Path(tmp))
+            os.replace(tmp, directory / MODEL_FILE)
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+        write_json(directory / META_FILE, meta)
 
     @staticmethod
     def load(directory: Path) -> "RewardModel":
         directory = Path(directory)
+        check(directory.is_dir(), f"{directory} is not a reward model directory (written by 'misreward reward train'); "
+                                  f"pass the directory that holds {META_FILE} and {MODEL_FILE}")
         try:
             meta = json.loads((directory / META_FILE).read_text())
-            model = RewardModel(meta["feature_names"], meta["hidden"])
+            names, hidden = meta["feature_names"], meta["hidden"]
+            check(isinstance(names, list) and isinstance(hidden, list) and all(isinstance(h, int) and h > 0 for h in hidden),
+                  f"{META_FILE} needs a list of feature names and a list of positive hidden sizes")
+            model = RewardModel(names, hidden, output_bias=meta.get("output_bias", True))
             model.load_state_dict(torch.load(directory / MODEL_FILE, weights_only=True))
-        except FileNotFoundError:
+        except FileNotFoundError as e:
+            if is_done(directory):  # a stage whose file went missing: verified, moved aside, rebuilt on rerun
+                raise load_error(directory, "the reward model", e) from None
             raise MisrewardError(f"no reward model in {directory}; expected {META_FILE} and {MODEL_FILE} "
                                  f"(written by 'misreward reward train')") from None
-        except (json.JSONDecodeError, KeyError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
-            raise MisrewardError(f"corrupt reward model in {directory} ({type(e).__name__}); retrain it") from None
+        except (OSError, ValueError, KeyError, TypeError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
+            if is_done(directory):
+                raise load_error(directory, "the reward model", e) from None
+            raise MisrewardError(f"corrupt reward model in {directory} ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); "
+                                 f"retrain it") from None
         model.eval()
         return model

@@ -3,9 +3,10 @@ write a preference dataset file (``docs/dataset-format.md``)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
-
+from misreward import teachers
 from misreward.data import dataset_file
 from misreward.data.segments import MODES
 from misreward.data.trajectories import Trajectories
@@ -13,6 +14,7 @@ from misreward.errors import MisrewardError, check
 from misreward.reward.arrays import load_array
 from misreward.teachers.datasets import label_dataset, random_split, read_trajectories
 from misreward.teachers.spec import EXAMPLE
+from misreward.validation import check_value
 
 TAGS = ("causal", "distractor", "unknown")
 
@@ -62,6 +64,13 @@ def _inputs(args):
 def _label(args) -> None:
     from misreward.cli import print_json
 
+    # every setting before reading any data
+    check_value("seed", args.seed)
+    for flag, frac in (("--val-frac", args.val_frac), ("--test-frac", args.test_frac)):
+        check(math.isfinite(frac) and 0 <= frac < 1, f"{flag} must lie in [0, 1); got {frac}")
+    check(not args.out.is_dir(), f"--out {args.out} is a directory; give a file name for the dataset (e.g. {args.out / 'prefs.npz'})")
+    check(args.export is None or not args.export.exists() or args.export.is_dir(), f"--export {args.export} is a file; give a directory")
+    teachers.parse(args.teacher)
     trajectories, split, origin, offset = _inputs(args)
     pairs = None
     if args.pairs is not None:
