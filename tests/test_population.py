@@ -5,6 +5,7 @@ member from its last finished piece and ends with the policies of an unbroken ru
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from misreward.policy.algorithms import RLConfig
 from misreward.policy.population.sac import Member, Population, SACSettings
 from misreward.policy.population.stages import PolicyJob, load_stage_policy, train_population
 from misreward.reward.model import RewardModel
+from misreward.studies.plan import Plan, PolicyPlan
 
 TINY = {"learning_starts": 100, "batch_size": 32, "policy_kwargs": {"net_arch": [16, 16]}}
 RL = RLConfig("sac", 600, 2, TINY, chunk_steps=200, backend="population")  # three pieces
@@ -118,3 +120,15 @@ def test_default_backend_keeps_stage_hashes():
 def test_bad_population_jobs_fail_in_one_line(jobs, message):
     with pytest.raises(MisrewardError, match=message):
         train_population(jobs)
+
+
+def test_plan_prices_population_policies_at_the_population_speed_per_core(landed):
+    root, _, dirs = landed
+    todo = PolicyPlan("GT", "reacher", "sac", 6000, 0, root / "policies" / "todo", "population")
+    lines = Plan(policies={"todo": todo, "sb3": replace(todo, backend="sb3")}).lines(root, workers=2)
+    rate = read_json(dirs[0] / "metrics.json")["steps_per_second"]
+    assert any(line.startswith("  reacher sac (population): 6,000 env steps left") and f"at {rate:,.0f} steps/s per core" in line
+               and "median of 2 finished population sac reacher policies here, in populations of 2" in line for line in lines)
+    assert any(line.startswith("  reacher sac: 6,000 env steps left, no finished sac reacher policy") for line in lines)
+    hours = 6000 / rate / 3600
+    assert f"  ≈ {hours / 2:.1f} h on 2 cores (2 cells in parallel, one core and one torch thread each)" in lines

@@ -2,7 +2,8 @@
 reward models its cells need (shared stages counted once), which of them the stage cache already
 holds, the env steps left (finished pieces of a policy count as done) and, where this cache holds
 finished policies of the same task and algorithm, the core-hours those steps take at their measured
-speed. ``misreward run --plan`` and ``misreward study NAME --plan`` print it."""
+speed per core (population stages at the population backend's measured speed per policy, for
+policies of that backend). ``misreward run --plan`` and ``misreward study NAME --plan`` print it."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ class PolicyPlan:
     steps: int
     steps_done: int  # the whole budget when the stage is finished; finished pieces otherwise
     directory: Path
+    backend: str = "sb3"  # RLConfig.backend
 
     @property
     def done(self) -> bool:
@@ -34,12 +36,20 @@ class Plan:
     policies: dict[str, PolicyPlan] = field(default_factory=dict)  # stage name -> policy
     rewards: dict[str, bool] = field(default_factory=dict)  # reward stage name -> finished
 
+    def steps_left_by_backend(self) -> dict[tuple[str, str, str], int]:
+        """(task, algo, backend) -> env steps still to train."""
+        left: dict[tuple[str, str, str], int] = {}
+        for p in self.policies.values():
+            if not p.done:
+                key = (p.task, p.algo, p.backend)
+                left[key] = left.get(key, 0) + p.steps - p.steps_done
+        return left
+
     def steps_left(self) -> dict[tuple[str, str], int]:
         """(task, algo) -> env steps still to train."""
         left: dict[tuple[str, str], int] = {}
-        for p in self.policies.values():
-            if not p.done:
-                left[(p.task, p.algo)] = left.get((p.task, p.algo), 0) + p.steps - p.steps_done
+        for (task, algo, _), steps in self.steps_left_by_backend().items():
+            left[(task, algo)] = left.get((task, algo), 0) + steps
         return left
 
     def lines(self, stages: Path, workers: int = 1) -> list[str]:
@@ -54,31 +64,38 @@ class Plan:
         if by_role:
             out.append("  to train: " + ", ".join(f"{n} {role}" for role, n in by_role.items()))
         hours = 0.0
-        for (task, algo), steps in sorted(self.steps_left().items()):
-            rate, n = measured_rate(stages, task, algo)
+        for (task, algo, backend), steps in sorted(self.steps_left_by_backend().items()):
+            rate, n, sizes = measured_rate(stages, task, algo, backend)
+            kind = f"{algo} {task}" if backend == "sb3" else f"{backend} {algo} {task}"
             if rate:
                 hours += steps / rate / 3600
-                timing = f"≈ {steps / rate / 3600:.1f} core-hours at {rate:,.0f} steps/s (median of {n} finished {algo} {task} policies here)"
+                timing = (f"≈ {steps / rate / 3600:.1f} core-hours at {rate:,.0f} steps/s per core (median of {n} finished {kind} "
+                          f"policies here{f', in populations of {statistics.median(sizes):g}' if sizes else ''})")
             else:
-                timing = f"no finished {algo} {task} policy here to time it"
-            out.append(f"  {task} {algo}: {steps:,} env steps left, {timing}")
-        if hours and workers > 1:
-            out.append(f"  ≈ {hours / workers:.1f} h with {workers} cells in parallel, one core each")
+                timing = f"no finished {kind} policy here to time it"
+            out.append(f"  {task} {algo}{'' if backend == 'sb3' else f' ({backend})'}: {steps:,} env steps left, {timing}")
+        if hours:
+            out.append(f"  ≈ {hours / workers:.1f} h on {workers} core{'s' if workers > 1 else ''} "
+                       f"({workers} cell{'s' if workers > 1 else ''} in parallel, one core and one torch thread each)")
         return out
 
 
-def measured_rate(stages: Path, task: str, algo: str) -> tuple[float | None, int]:
-    """Median env steps/s of the finished policy stages of ``task`` and ``algo`` under ``stages``."""
-    rates = []
+def measured_rate(stages: Path, task: str, algo: str, backend: str = "sb3") -> tuple[float | None, int, list[int]]:
+    """Median env steps/s of the finished policy stages of ``task``, ``algo`` and ``backend`` under
+    ``stages``, how many there were, and their population sizes (population stages: the rate is
+    per policy of a population trained on one core, so it is a rate per core as SB3's is)."""
+    rates, sizes = [], []
     for d in sorted((Path(stages) / "policies").glob("*")):
         if not (is_done(d) and (d / "metrics.json").exists()):
             continue
         config = read_json(d / "config.json")["config"]
-        if config.get("task") == task and config.get("rl", {}).get("algo") == algo:
-            rate = read_json(d / "metrics.json").get("steps_per_second")
-            if rate:
-                rates.append(float(rate))
-    return (statistics.median(rates) if rates else None), len(rates)
+        rl = config.get("rl", {})
+        if config.get("task") == task and rl.get("algo") == algo and rl.get("backend", "sb3") == backend:
+            metrics = read_json(d / "metrics.json")
+            if metrics.get("steps_per_second"):
+                rates.append(float(metrics["steps_per_second"]))
+                sizes += [int(metrics["population"])] if "population" in metrics else []
+    return (statistics.median(rates) if rates else None), len(rates), sizes
 
 
 def _add_policy(plan: Plan, stages: Path, role: str, config: dict, stage: str = "policies") -> str:
@@ -87,7 +104,7 @@ def _add_policy(plan: Plan, stages: Path, role: str, config: dict, stage: str = 
         directory = stage_dir(stages, stage, config)
         steps = int(config["rl"].steps)
         done = steps if is_done(directory) else _pieces_done(directory)
-        plan.policies[name] = PolicyPlan(role, config["task"], config["rl"].algo, steps, done, directory)
+        plan.policies[name] = PolicyPlan(role, config["task"], config["rl"].algo, steps, done, directory, config["rl"].backend)
     return name
 
 
