@@ -33,8 +33,15 @@ def print_json(data) -> None:
     print(json.dumps(to_jsonable(data), indent=2))
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """Argparse's errors (a bad choice, ``--lr abc``) as one line like every other error, not usage + error."""
+
+    def error(self, message: str):
+        self.exit(2, f"misreward: error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="misreward", description="Reward misidentification in preference-based reward learning.")
+    parser = OneLineParser(prog="misreward", description="Reward misidentification in preference-based reward learning.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging and full tracebacks")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMAND_MODULES:

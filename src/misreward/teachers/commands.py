@@ -68,6 +68,7 @@ def _label(args) -> None:
     check_value("seed", args.seed)
     for flag, frac in (("--val-frac", args.val_frac), ("--test-frac", args.test_frac)):
         check(math.isfinite(frac) and 0 <= frac < 1, f"{flag} must lie in [0, 1); got {frac}")
+    check(args.segments_per_trajectory >= 1, f"--segments-per-trajectory must be >= 1; got {args.segments_per_trajectory}")
     check(not args.out.is_dir(), f"--out {args.out} is a directory; give a file name for the dataset (e.g. {args.out / 'prefs.npz'})")
     check(args.export is None or not args.export.exists() or args.export.is_dir(), f"--export {args.export} is a file; give a directory")
     teachers.parse(args.teacher)

@@ -1,0 +1,224 @@
+"""Nothing on disk is trusted blindly: stage manifests, damaged stages moved aside and rebuilt,
+atomic model directories, file modes, and one-line errors for damaged or degenerate inputs."""
+
+import json
+import os
+import signal
+import stat
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from misreward import artifacts, pipeline
+from misreward.cli import main
+from misreward.errors import MisrewardError
+from misreward.policy.algorithms import RLConfig
+from misreward.reward.model import RewardModel
+
+
+def build_arrays(out):
+    np.save(out / "a.npy", np.arange(1000.0))
+    (out / "sub").mkdir()
+    (out / "sub" / "b.txt").write_text("hello")
+
+
+def stage(root, builds):
+    def build(out):
+        builds.append(out)
+        build_arrays(out)
+    return artifacts.run_stage(root, "things", {"n": 1}, build)
+
+
+def test_manifest_records_every_file_and_a_reused_stage_is_not_rebuilt(tmp_path):
+    builds = []
+    d = stage(tmp_path, builds)
+    manifest = json.loads((d / artifacts.MANIFEST_FILE).read_text())
+    assert manifest["config_hash"] == d.name and set(manifest["files"]) == {"a.npy", "sub/b.txt", "config.json"}
+    assert manifest["files"]["sub/b.txt"]["size"] == 5
+    assert stage(tmp_path, builds) == d and len(builds) == 1
+
+
+@pytest.mark.parametrize("damage, verify", [
+    ("truncate", False), ("delete", False), ("edit_config", False), ("truncate_config", False),
+    ("same_size", True),  # found only by the digests: --verify
+])
+def test_damaged_stage_is_moved_aside_and_rebuilt(tmp_path, caplog, damage, verify, monkeypatch):
+    builds = []
+    d = stage(tmp_path, builds)
+    if damage == "truncate":
+        with open(d / "a.npy", "r+b") as f:
+            f.truncate(100)
+    elif damage == "delete":
+        (d / "sub" / "b.txt").unlink()
+    elif damage == "edit_config":
+        (d / "config.json").write_text((d / "config.json").read_text().replace('"n": 1', '"n": 2'))
+    elif damage == "truncate_config":
+        (d / "config.json").write_text((d / "config.json").read_text()[:20])
+    elif damage == "same_size":
+        (d / "sub" / "b.txt").write_text("HELLO")
+        assert stage(tmp_path, builds) == d and len(builds) == 1  # sizes match: reused without --verify
+        monkeypatch.setenv(artifacts.VERIFY_ENV, "1")
+    with caplog.at_level("WARNING", "misreward"):
+        assert stage(tmp_path, builds) == d
+    assert len(builds) == 2 and artifacts.stage_problem(d, digests=True) is None
+    assert np.load(d / "a.npy").shape == (1000,) and (d / "sub" / "b.txt").read_text() == "hello"
+    aside = list(d.parent.glob(f".{d.name}.bad-*"))
+    assert len(aside) == 1 and (aside[0] / "config.json").exists()  # moved aside, never deleted
+    (line,) = [r.getMessage() for r in caplog.records if "failed verification" in r.getMessage()]
+    assert "moving" not in line and "rebuilding" in line
+
+
+def test_modes_follow_the_umask_for_every_file_a_stage_writes(tmp_path):
+    old = os.umask(0o027)
+    try:
+        d = artifacts.run_stage(tmp_path, "models", {"m": 1}, lambda out: RewardModel(["a", "b"], (4,)).save(out))
+    finally:
+        os.umask(old)
+    modes = {p.relative_to(d).as_posix(): stat.S_IMODE(p.stat().st_mode) for p in [d, *d.rglob("*")]}
+    assert modes["."] == 0o750 and modes["reward_model.json"] == modes["reward_model.pt"] == modes["config.json"] == 0o640
+    assert set(modes.values()) == {0o750, 0o640}, modes
+
+
+def test_a_reward_model_that_fails_to_load_in_a_stage_is_moved_aside_and_rebuilt(tmp_path):
+    builds = []
+
+    def build(out):
+        builds.append(1)
+        RewardModel(["a", "b"], (4,)).save(out)
+
+    d = artifacts.run_stage(tmp_path, "rewards", {"r": 1}, build)
+    pt = d / "reward_model.pt"
+    pt.write_bytes(b"\0" * pt.stat().st_size)  # same size: the cheap check passes, the load fails
+    with pytest.raises(MisrewardError, match="damaged.*moved it aside.*rerun to rebuild it"):
+        RewardModel.load(d)
+    assert not d.exists()
+    assert artifacts.run_stage(tmp_path, "rewards", {"r": 1}, build) == d and len(builds) == 2
+    assert RewardModel.load(d).feature_names == ["a", "b"]
+
+
+def test_truncated_policy_of_a_stage_is_one_line_then_rebuilt(tmp_path):
+    rl = RLConfig("sac", 200, n_envs=1)
+    d = pipeline.policy_stage(tmp_path, "reacher", rl, 0)
+    (d / artifacts.MANIFEST_FILE).unlink()  # a stage from before manifests: only a failed load can tell
+    zipped = d / "policy.zip"
+    zipped.write_bytes(zipped.read_bytes()[:500])
+    with pytest.raises(MisrewardError, match="policy.zip.*damaged.*rerun to rebuild it"):
+        pipeline.stage_policy(d)
+    again = pipeline.policy_stage(tmp_path, "reacher", rl, 0)
+    env = pipeline.tasks.make("reacher")
+    assert again == d and pipeline.stage_policy(d)(env.reset(seed=0)[0]) is not None
+
+
+# -- atomic model directories ------------------------------------------------------------------------
+def write_data(d, n=40, equal=False, scale=1.0, dtype=np.float32):
+    rng = np.random.default_rng(0)
+    features = (scale * rng.normal(size=(n, 8, 3))).astype(dtype)
+    rewards = np.zeros((n, 8)) if equal else rng.normal(size=(n, 8))
+    np.save(d / "F.npy", features)
+    np.save(d / "R.npy", rewards)
+    return ["reward", "train", "--features", str(d / "F.npy"), "--rewards", str(d / "R.npy")]
+
+
+def test_reward_train_replaces_a_model_only_when_the_new_one_is_complete(tmp_path):
+    train = write_data(tmp_path)
+    out = tmp_path / "model"
+    assert main([*train, "--out", str(out), "--max-epochs", "2", "--seed", "1"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    proc = subprocess.Popen([sys.executable, "-m", "misreward.cli", *train, "--out", str(out), "--max-epochs", "100000",
+                             "--patience", "100000", "--hidden", "64,64,64"], stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(tmp_path.glob(".model.tmp-*")):
+        time.sleep(0.05)
+    time.sleep(1.0)  # mid-training
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the old model, whole
+    assert RewardModel.load(out).hidden == [128, 64]
+    assert main([*train, "--out", str(out), "--max-epochs", "2", "--hidden", "8"]) == 0
+    assert RewardModel.load(out).hidden == [8] and json.loads((out / "metrics.json").read_text())["config"]["hidden"] == [8]
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep me")
+    assert main([*train, "--out", str(tmp_path / "mine"), "--max-epochs", "2"]) == 2  # never replaces other data
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"
+
+
+def test_ctrl_c_during_reward_train_says_nothing_about_stages(tmp_path):
+    train = write_data(tmp_path)
+    proc = subprocess.Popen([sys.executable, "-m", "misreward.cli", *train, "--out", str(tmp_path / "m"),
+                             "--max-epochs", "100000", "--patience", "100000"], stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(tmp_path.glob(".m.tmp-*")):
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130 and err.strip().splitlines()[-1] == "misreward: interrupted", err
+    assert not (tmp_path / "m").exists() and not list(tmp_path.glob(".m.tmp-*"))
+
+
+# -- one line for bad or degenerate inputs ------------------------------------------------------------
+@pytest.mark.parametrize("problem, word", [
+    ("strings", "holds <U"), ("complex", "imaginary part"), ("text_npy", "not in NumPy's .npy format"),
+    ("all_equal", "no train pair has a strict preference"), ("huge", "not finite"),
+    ("duplicate_names", "duplicate feature names"), ("names_dir", "cannot read feature names"),
+    ("names_missing", "cannot read feature names"), ("out_is_file", "not a directory"),
+    ("out_under_file", "File exists"), ("val_frac", "give --val-frac 0.95 or less"),
+])
+def test_reward_train_refuses_bad_data_in_one_line(tmp_path, capsys, problem, word):
+    train = write_data(tmp_path, equal=problem == "all_equal", scale=1e30 if problem == "huge" else 1.0)
+    out = tmp_path / "m"
+    extra = []
+    if problem == "strings":
+        np.save(tmp_path / "F.npy", np.full((10, 8, 3), "x"))
+    elif problem == "complex":
+        np.save(tmp_path / "F.npy", np.ones((10, 8, 3)) * 1j)
+    elif problem == "text_npy":
+        (tmp_path / "F.npy").write_text("1 2 3\n4 5 6\n")
+    elif problem in ("duplicate_names", "names_dir", "names_missing"):
+        names = {"duplicate_names": tmp_path / "names.txt", "names_dir": tmp_path, "names_missing": tmp_path / "nope.txt"}[problem]
+        if problem == "duplicate_names":
+            names.write_text("a\nb\na\n")
+        extra = ["--feature-names", str(names)]
+    elif problem == "out_is_file":
+        out.write_text("x")
+    elif problem == "out_under_file":
+        (tmp_path / "f").write_text("x")
+        out = tmp_path / "f" / "m"
+    elif problem == "val_frac":
+        extra = ["--val-frac", "0.99"]
+    rc = main([*train, "--out", str(out), "--max-epochs", "2", *extra])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and word in err, err
+    assert not (tmp_path / "m").is_dir() and not list(tmp_path.glob(".m.tmp-*"))
+
+
+def test_reward_eval_and_model_files_get_one_line(tmp_path, capsys):
+    train = write_data(tmp_path)
+    out = tmp_path / "m"
+    assert main([*train, "--out", str(out), "--max-epochs", "2"]) == 0
+    ev = ["reward", "eval", "--features", str(tmp_path / "F.npy"), "--rewards", str(tmp_path / "R.npy")]
+    assert main([*ev, "--model", str(out / "reward_model.pt")]) == 2  # a file, not the model directory
+    assert "not a reward model directory" in capsys.readouterr().err
+    meta = json.loads((out / "reward_model.json").read_text())
+    (out / "reward_model.json").write_text(json.dumps({**meta, "feature_names": None}))
+    assert main([*ev, "--model", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "corrupt reward model" in err and len(err.splitlines()) == 1
+    (out / "reward_model.json").write_text(json.dumps(meta))
+    np.save(tmp_path / "R.npy", np.zeros((40, 8)))
+    assert main([*ev, "--model", str(out)]) == 2 and "no pair has a strict preference" in capsys.readouterr().err
+
+
+def test_label_out_directory_and_os_errors_are_one_line(tmp_path, capsys):
+    write_data(tmp_path)
+    label = ["label", "--features", str(tmp_path / "F.npy"), "--rewards", str(tmp_path / "R.npy")]
+    assert main([*label, "--out", str(tmp_path)]) == 2 and "is a directory" in capsys.readouterr().err
+    (tmp_path / "f").write_text("x")
+    assert main([*label, "--out", str(tmp_path / "f" / "p.npz")]) == 2  # the OS's error, as one line
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("misreward: error: File exists") and "-v" in err and len(err.splitlines()) == 1
+    assert main([*label, "--out", str(tmp_path / "p.npz"), "--export", str(tmp_path / "x")]) == 0
+    assert sorted(p.name for p in (tmp_path / "x").iterdir())[:2] == ["features.npy", "labels.npy"]
