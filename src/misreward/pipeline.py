@@ -29,6 +29,7 @@ from misreward.evaluation.policy_eval import evaluate_policy, learned_returns, s
 from misreward.evaluation.table import aggregate
 from misreward.policy.algorithms import RLConfig, check_compatible, load_policy, policy_fn, train_policy
 from misreward.policy.kl_penalty import PenalizedReward
+from misreward.reward import external
 from misreward.reward.model import RewardModel
 from misreward.reward.train import PreferenceSet, RewardConfig, evaluate, train_reward
 
@@ -170,7 +171,7 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
         reward_fn = columns = None
         if reward_dir is not None:
             spec = tasks.get(task)
-            model = RewardModel.load(reward_dir)
+            model = external.load(reward_dir)  # the pipeline's RewardModel or a user's reward (misreward check)
             reward_fn, columns = model.predict, spec.resolve(model.feature_names)
             if kl_penalty:  # the discriminator reads every feature column
                 reward_fn = PenalizedReward(model, columns, Discriminator.load(discriminator_dir), kl_penalty)

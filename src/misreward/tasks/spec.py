@@ -47,6 +47,9 @@ class TaskSpec:
     # this task; a preset the task does not name keeps the pipeline preset's (Reacher's) RL.
     rl_presets: dict[str, dict] = field(default_factory=dict)
     action_features: tuple[str, ...] = ("action",)  # the blocks that hold the step's action
+    # What Gymnasium registers under env_id when nothing has registered it yet: "module:factory"
+    # or the env class itself (a user's module may instead call gymnasium.register on import).
+    entry_point: str | Callable = ""
 
     # -- columns -------------------------------------------------------------------------------
     @property
