@@ -1,10 +1,13 @@
-"""Population SAC against SB3 on Reacher, in one run: env steps per CPU-second per policy at K = 1,
-3, 9 for each network width (same settings both ways: 4 envs, one update per vector step, batch 256,
+"""Population SAC against SB3 on Reacher, in one run: the throughput per policy at K = 1, 3, 9 for
+each network width (same settings both ways: 4 envs, one update per vector step, batch 256,
 learning_starts 1000), then a learning-curve check: the same seeds trained both ways, each final
 policy's deterministic true return and success on the same evaluation episodes.
 
-Rates are per CPU-second of this process (one torch thread, envs stepped in-process), so that a
-machine shared with other jobs still gives comparable figures; wall-clock rates are printed beside.
+Throughput per policy is env steps per CPU-second of one core, summed over the K policies that
+core trains at once (SB3: one), so the speed-up is SB3's CPU time for K policies over the
+population's. Rates are per
+CPU-second of this process (one torch thread, envs stepped in-process), so that a machine shared
+with other jobs still gives comparable figures; wall-clock rates are printed beside.
 
     python benchmarks/bench_population.py [--updates 1500] [--widths 100 256] [--ks 1 3 9]
                                           [--curve-steps 60000] [--curve-width 100] [--seeds 0 1 2]
@@ -73,9 +76,9 @@ def main():
         print(f"  [{width},{width}] SB3          {sb3[width]:6.0f} env steps per CPU-s per policy (wall: {wall:.0f}/s)", flush=True)
         for k in args.ks:
             rate, wall = population_rate(width, k, steps)
-            vs = ", ".join(f"{rate / sb3[w]:.1f}x SB3 [{w},{w}]" for w in sorted(sb3))
-            print(f"  [{width},{width}] population K={k} {rate:6.0f} env steps per CPU-s per policy ({k * rate:.0f} total; "
-                  f"wall: {wall:.0f}/s per policy): {vs}", flush=True)
+            vs = ", ".join(f"{k * rate / sb3[w]:.1f}x SB3 [{w},{w}]" for w in sorted(sb3))
+            print(f"  [{width},{width}] population K={k} {k * rate:6.0f} env steps per CPU-s per policy "
+                  f"({rate:.0f} for each of {k} at once; wall: {k * wall:.0f}/s): {vs}", flush=True)
     if not args.curve_steps:
         return
     w = args.curve_width

@@ -126,7 +126,9 @@ def test_plan_prices_population_policies_at_the_population_speed_per_core(landed
     root, _, dirs = landed
     todo = PolicyPlan("GT", "reacher", "sac", 6000, 0, root / "policies" / "todo", "population")
     lines = Plan(policies={"todo": todo, "sb3": replace(todo, backend="sb3")}).lines(root, workers=2)
-    rate = read_json(dirs[0] / "metrics.json")["steps_per_second"]
+    metrics = read_json(dirs[0] / "metrics.json")
+    rate = metrics["steps_per_core_second"]
+    assert rate == pytest.approx(2 * metrics["steps_per_second"])  # two policies shared the core
     assert any(line.startswith("  reacher sac (population): 6,000 env steps left") and f"at {rate:,.0f} steps/s per core" in line
                and "median of 2 finished population sac reacher policies here, in populations of 2" in line for line in lines)
     assert any(line.startswith("  reacher sac: 6,000 env steps left, no finished sac reacher policy") for line in lines)

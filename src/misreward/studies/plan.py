@@ -2,8 +2,8 @@
 reward models its cells need (shared stages counted once), which of them the stage cache already
 holds, the env steps left (finished pieces of a policy count as done) and, where this cache holds
 finished policies of the same task and algorithm, the core-hours those steps take at their measured
-speed per core (population stages at the population backend's measured speed per policy, for
-policies of that backend). ``misreward run --plan`` and ``misreward study NAME --plan`` print it."""
+speed per core (policies of the population backend at the speed of this cache's population
+stages). ``misreward run --plan`` and ``misreward study NAME --plan`` print it."""
 
 from __future__ import annotations
 
@@ -82,8 +82,8 @@ class Plan:
 
 def measured_rate(stages: Path, task: str, algo: str, backend: str = "sb3") -> tuple[float | None, int, list[int]]:
     """Median env steps/s of the finished policy stages of ``task``, ``algo`` and ``backend`` under
-    ``stages``, how many there were, and their population sizes (population stages: the rate is
-    per policy of a population trained on one core, so it is a rate per core as SB3's is)."""
+    ``stages`` per core, how many there were, and their population sizes (a population of K trains
+    on one core, so each of its policies costs 1/K of the population's wall time)."""
     rates, sizes = [], []
     for d in sorted((Path(stages) / "policies").glob("*")):
         if not (is_done(d) and (d / "metrics.json").exists()):
@@ -92,8 +92,9 @@ def measured_rate(stages: Path, task: str, algo: str, backend: str = "sb3") -> t
         rl = config.get("rl", {})
         if config.get("task") == task and rl.get("algo") == algo and rl.get("backend", "sb3") == backend:
             metrics = read_json(d / "metrics.json")
-            if metrics.get("steps_per_second"):
-                rates.append(float(metrics["steps_per_second"]))
+            rate = metrics.get("steps_per_core_second", metrics.get("steps_per_second"))  # SB3: one policy a core
+            if rate:
+                rates.append(float(rate))
                 sizes += [int(metrics["population"])] if "population" in metrics else []
     return (statistics.median(rates) if rates else None), len(rates), sizes
 

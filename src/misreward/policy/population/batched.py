@@ -35,7 +35,7 @@ class BatchedMLP(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(b, x, w)
             if i < last:
-                x = torch.relu(x)
+                x = x.relu_()  # in place: baddbmm's backward does not need its output
         return x
 
 

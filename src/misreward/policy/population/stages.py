@@ -9,8 +9,8 @@ buffer ``replay_buffer_NNN.npz`` and ``pieces.json``. A rerun after a kill loads
 the last piece all of them finished and goes on from there; pieces are deterministic in (seed,
 piece), so a member that had already saved the piece being redone keeps its file, and a resumed
 run ends with the policies of an unbroken one. A finished stage holds ``policy.pt`` (see
-``load_stage_policy``), ``metrics.json`` (wall time and steps/s per policy, the population size,
-learning curve of true returns) and, when training ran in several pieces, ``pieces/``.
+``load_stage_policy``), ``metrics.json`` (wall time, steps/s of the policy and per core-second,
+the population size, learning curve of true returns) and, when training ran in several pieces, ``pieces/``.
 """
 
 from __future__ import annotations
@@ -168,6 +168,8 @@ def _land(job: PolicyJob, rl: RLConfig) -> None:
         seconds = sum(r["seconds"] for r in records)
         write_json(out / "metrics.json", {
             "seconds": seconds, "steps_per_second": rl.steps / seconds, "config": rl, "backend": "population",
+            # one core trained the whole population: this policy's steps per core-second of its own
+            "steps_per_core_second": sum(r["steps"] * r["population"] for r in records) / seconds,
             "population": max(r["population"] for r in records), "curve": [p for r in records for p in r["curve"]],
             **({"pieces": records} if n > 1 else {})})
 
