@@ -6,12 +6,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from misreward.errors import check
+from misreward.validation import check_value
 
 
 def _diagnose(args) -> None:
     from misreward.cli import print_json
     from misreward.diagnostics.run import diagnose_run
 
+    check_value("seed", args.seed)
     check(args.kl_trajectories >= 3 and args.epic_samples >= 3 and args.bootstrap >= 0,
           "--kl-trajectories and --epic-samples must be >= 3 and --bootstrap >= 0")
     check(args.probe_episodes >= 1, "--probe-episodes must be >= 1")
@@ -80,7 +82,7 @@ def _probe(args) -> None:
     if args.figure:
         import matplotlib.pyplot as plt
 
-        fig = behaviour_figure(result, f"{args.reward}: behaviour probe on {result['task']}")
+        fig = behaviour_figure(result, f"{Path(args.reward).name}: behaviour probe on {result['task']}")
         fig.savefig(args.figure, dpi=100)
         plt.close(fig)
     if args.json:
