@@ -38,6 +38,9 @@ def test_diagnose_a_real_run(tiny_run):
             assert 0.0 <= e["low"] <= e["distance"] <= e["high"] <= 1.0
         assert r["kl"]["n_test"] > 0 and np.isfinite(r["kl"]["symmetric"]) and 0 <= r["kl"]["accuracy"] <= 1
         assert r["probe"]["verdict"] and np.isfinite(r["probe"]["score"])
+        beh = r["behaviours"]  # scripted behaviours scored against GT's rollouts, PREF beside them
+        assert beh["reference"]["source"] == "GT" and beh["reference"]["true_return"] == pytest.approx(r["true_gt"], rel=1e-5)
+        assert beh["policies"]["PREF"]["true_return"] == pytest.approx(r["true_pref"], rel=1e-5) and "spin_1_0" in beh["behaviours"]
         # the causal reward never sees distractors: zero saliency on them, and they rank last
         if r["feature_set"] == "causal":
             assert set(r["saliency"]["pref"]["importance"]) == {"fingertip_minus_target_0", "fingertip_minus_target_1",
