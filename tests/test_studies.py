@@ -77,7 +77,7 @@ def test_bad_studies_fail_with_one_line(tmp_path):
         assert "\n" not in str(e.value), name
     assert cli.main(["study", str(tmp_path / "factor.json"), "--workers", "0", "--out", str(tmp_path)]) == 2
     assert cli.main(["study", "noise", "--factor", "teacher=bogus", "--workers", "0", "--out", str(tmp_path)]) == 2
-    with pytest.raises(MisrewardError, match="RL steps must be a positive integer; got 0"):
+    with pytest.raises(MisrewardError, match="expert.steps must be an integer >= 1; got 0"):
         build_cells(STUDIES["noise"], settings={"expert": {"steps": 0}})
     with pytest.raises(MisrewardError, match="does not cross rl_steps"):  # not silently ignored
         build_cells(STUDIES["table1"], "paper", task="reacher", overrides={"rl_steps": [120000]})
@@ -186,15 +186,15 @@ def test_partial_and_complex_studies_run_on_the_assistive_tasks(tmp_path):
 def test_ray_sweep_retries_and_reports_a_failing_cell(tmp_path):
     study_file = tmp_path / "lr.json"
     study_file.write_text(json.dumps({"name": "lr", "base": {**TINY_JSON, "feature_sets": ["causal"]},
-                                      "factors": {"lr": [0.001, -1.0]}}))  # Adam refuses a negative lr
+                                      "factors": {"teacher": ["oracle", "skip:thresh=1e9"]}}))  # skips every pair: fails at run time
     res = run_study(str(study_file), tmp_path, workers=2, cpus_per_cell=1, diagnostics=False)
     assert len(res.finished) == 1 and len(res.failed) == 1
     (bad,) = res.failed
-    assert "lr=-1.0" in bad and "learning rate" in res.failed[bad].lower()
+    assert "skip" in bad and "no labelled pairs" in res.failed[bad]
     failure = store.failures(tmp_path, "lr")
     assert len(failure) == 1 and failure[0]["attempts"] == 2  # tried, retried once, reported
     df = load_results(tmp_path, "lr")
-    assert list(df["reward_lr"]) == [0.001] and df["test_acc"].between(0, 1).all()
+    assert list(df["teacher"]) == ["oracle"] and df["test_acc"].between(0, 1).all()
 
 
 # -- a killed sweep -------------------------------------------------------------------------------

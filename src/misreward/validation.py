@@ -93,14 +93,14 @@ def check_value(path: str, value: Any) -> None:
     rule = RULES[path]
     if rule.optional and value is None:
         return
-    name = f"{path} ({rule.flag})" if rule.flag else path
+    by = f" (set by {rule.flag})" if rule.flag else ""
     if rule.each:
-        check(isinstance(value, (list, tuple)), f"{name} must be a list; got {value!r}")
+        check(isinstance(value, (list, tuple)), f"{path} must be a list; got {value!r}{by}")
         bad = [v for v in value if not rule.ok(v)]
         if bad:
-            raise MisrewardError(f"{name}: each value must be {rule.describe()}; got {bad[0]!r}")
+            raise MisrewardError(f"{path}: each value must be {rule.describe()}; got {bad[0]!r}{by}")
     elif not rule.ok(value):
-        raise MisrewardError(f"{name} must be {rule.describe()}; got {value!r}")
+        raise MisrewardError(f"{path} must be {rule.describe()}; got {value!r}{by}")
 
 
 def check_fields(obj: Any, prefix: str = "") -> None:
