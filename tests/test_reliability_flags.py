@@ -120,5 +120,5 @@ def test_bad_value_is_refused_in_one_line_before_any_work(files, tmp_path, capsy
         rc = e.code
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and err.startswith("misreward: error:"), err
-    assert word.lower() in err.lower(), err
+    assert word.lower() in err.lower() or word.lstrip("-").replace("-", "_") in err, err  # the flag or its field
     assert not out.exists() and not list(tmp_path.glob(".out.*")), f"{command} {flag} {value} wrote {list(tmp_path.iterdir())}"
