@@ -15,11 +15,12 @@ from pathlib import Path
 
 from misreward import pipeline
 from misreward.artifacts import to_jsonable
-from misreward.errors import MisrewardError, check
+from misreward.errors import MisrewardError
 from misreward.evaluation.table import verdict
 from misreward.pipeline import PipelineConfig
 from misreward.studies import store
 from misreward.studies.definitions import Cell, Study, build_cells, get_study, hidden_label
+from misreward.validation import check_value
 
 log = logging.getLogger("misreward")
 RETRIES = 1  # a failed job is retried this many times before it is reported
@@ -208,7 +209,9 @@ def _run_ray(jobs: list[Job], progress: Progress, phase: str, on_done, on_fail, 
         fn = remote.setdefault(job.fn, ray.remote(job.fn))
         job.attempts += 1
         job.started = time.time()
-        in_flight[fn.options(num_cpus=cpus, max_retries=1).remote(*job.args)] = job
+        # Ray's own retries off: the runner resubmits, so ``attempts`` counts every run of the job
+        # (a worker killed for memory included) and retries never stack.
+        in_flight[fn.options(num_cpus=cpus, max_retries=0).remote(*job.args)] = job
 
     while pending or in_flight:
         while pending and (max_in_flight is None or len(in_flight) < max_in_flight):
@@ -267,8 +270,8 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
     ``settings``: PipelineConfig fields set in every cell (see ``build_cells``).
     """
     study = get_study(study) if isinstance(study, str) else study
-    check(workers is None or workers >= 0, f"--workers must be >= 0; got {workers}")
-    check(cpus_per_cell > 0, f"--cpus-per-cell must be > 0; got {cpus_per_cell}")
+    check_value("workers", workers)
+    check_value("cpus_per_cell", cpus_per_cell)
     out = Path(out)
     cells = build_cells(study, preset, task, seeds, base, overrides, settings)
     diag = {} if diagnostics is True else (diagnostics or None)

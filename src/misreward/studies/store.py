@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from misreward.artifacts import read_json, write_json
+from misreward.artifacts import read_json, set_modes, write_json
 from misreward.errors import MisrewardError, check
 from misreward.studies.aggregate import summarize
 
@@ -52,6 +52,7 @@ def write_row(out, study: str, key: str, row: dict) -> Path:
     try:
         pd.DataFrame([row]).to_parquet(tmp, index=False)
         os.replace(tmp, path)
+        set_modes(Path(tmp))
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
@@ -65,7 +66,15 @@ def write_failure(out, study: str, key: str, error: str, attempts: int) -> None:
 
 def failures(out, study: str | None = None) -> list[dict]:
     pattern = f"{study}/*.failed.json" if study else "*/*.failed.json"
-    return [read_json(p) for p in sorted(results_dir(out).glob(pattern))]
+    """Failure records; each has ``stale`` True when its cell is not one of its study's current
+    cells (``current_keys``): a failure of an earlier definition or budget, not of this one."""
+    records, keys = [], {}
+    for p in sorted(results_dir(out).glob(pattern)):
+        name = p.parent.name
+        if name not in keys:
+            keys[name] = current_keys(out, name)
+        records.append({**read_json(p), "stale": keys[name] is not None and p.name[:-len(".failed.json")] not in keys[name]})
+    return records
 
 
 def write_manifest(out, study: str, manifest: dict) -> None:
@@ -78,6 +87,22 @@ def read_manifest(out, study: str) -> dict:
 
 
 def studies(out) -> list[str]:
+def current_keys(out, study: str) -> set[str] | None:
+    """The cell keys of ``study`` as its last run defined them (its manifest); None without one."""
+    cells = read_manifest(out, study).get("cells")
+    return {c["key"] for c in cells} if cells is not None else None
+
+
+def study_results(out, study: str) -> tuple[pd.DataFrame, int]:
+    """The rows of ``study``'s current cells, and how many other rows its folder holds (cells of an
+    earlier definition or budget, whose keys differ), which are left out rather than averaged in."""
+    df, keys = load_results(out, study), current_keys(out, study)
+    if keys is None or not len(df):
+        return df, 0
+    own = df["cell"].isin(keys)
+    return df[own].reset_index(drop=True), int((~own).sum())
+
+
     d = results_dir(out)
     return sorted(p.name for p in d.iterdir() if p.is_dir() and (any(p.glob("*.parquet")) or (p / MANIFEST).exists())) if d.exists() else []
 
@@ -109,8 +134,9 @@ def factor_columns(df: pd.DataFrame) -> list[str]:
 
 
 def summary(out, study: str, by: list[str] | None = None) -> pd.DataFrame:
-    """A study's cells aggregated over seeds (mean, 95% bootstrap interval, IQM per metric)."""
-    df = load_results(out, study)
+    """A study's current cells (``study_results``) aggregated over seeds (mean, 95% bootstrap
+    interval, IQM per metric)."""
+    df, _ = study_results(out, study)
     check(len(df) > 0, f"no finished cells of study {study!r} under {out}")
     by = by or ["block", "group"]
     return summarize(df, by, [m for m in METRIC_COLUMNS if m not in ("seconds",)])
