@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import logging
 import shutil
+import zipfile
 from copy import deepcopy
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import torch
 
-from misreward import tasks, teachers
-from misreward.artifacts import read_json, run_stage, stage_dir, write_json
+from misreward import recipes, tasks, teachers
+from misreward.artifacts import load_error, read_json, run_stage, stage_dir, write_json
 from misreward.data.pairs import all_pairs, size_to_count
 from misreward.data.checkpoints import checkpoint_rollouts
 from misreward.data.rollouts import noise_injection
@@ -32,6 +34,7 @@ from misreward.policy.kl_penalty import PenalizedReward
 from misreward.reward import external
 from misreward.reward.model import RewardModel
 from misreward.reward.train import PreferenceSet, RewardConfig, evaluate, train_reward
+from misreward.validation import check_config
 
 log = logging.getLogger("misreward")
 SPLITS = ("train", "val", "test")
@@ -104,14 +107,35 @@ PRESETS = {
 }
 
 
-def preset(name: str, task: str | None = None, **overrides) -> PipelineConfig:
-    """A preset's config; with ``task``, the task's own RL for that preset (``TaskSpec.rl_presets``)."""
-    if name not in PRESETS:
-        raise MisrewardError(f"unknown preset {name!r}; use one of {', '.join(PRESETS)}")
-    cfg = PRESETS[name]
+# Presets that are another preset trained with named recipes (``misreward.recipes``):
+# name -> (base preset, reward recipe, RL recipe).
+RECIPE_PRESETS = {"paper-exact": ("paper", "paper", "paper")}
+
+
+def preset_names() -> list[str]:
+    return sorted([*PRESETS, *RECIPE_PRESETS])
+
+
+def preset(name: str, task: str | None = None, reward_recipe: str | None = None, rl_recipe: str | None = None,
+           **overrides) -> PipelineConfig:
+    """A preset's config; with ``task``, the task's own RL for that preset (``TaskSpec.rl_presets``).
+
+    ``reward_recipe`` / ``rl_recipe`` (``misreward.recipes``) change how the reward model and the
+    PREF / GT policies are trained; the expert keeps the preset's RL, so recipes share its data.
+    An RL recipe applies to the algorithms it defines (``paper-exact`` leaves the assistive tasks'
+    PPO, already the paper's, as it is; naming ``rl_recipe`` for another algorithm is an error).
+    """
+    base, default_reward, default_rl = RECIPE_PRESETS.get(name, (name, "ours", "ours"))
+    if base not in PRESETS:
+        raise MisrewardError(f"unknown preset {name!r}; use one of {', '.join(preset_names())}")
+    cfg = PRESETS[base]
     if task is not None:
-        rl = tasks.get(task).rl_presets.get(name)
+        rl = tasks.get(task).rl_presets.get(base)
         cfg = replace(cfg, task=task, **({"expert": RLConfig(**deepcopy(rl)), "rl": RLConfig(**deepcopy(rl))} if rl else {}))
+    cfg = replace(cfg, reward=replace(cfg.reward, **recipes.reward_recipe(reward_recipe or default_reward)))
+    rl_name = rl_recipe or default_rl
+    if rl_recipe is not None or cfg.rl.algo in recipes.RL_RECIPES[rl_name]:
+        cfg = replace(cfg, rl=replace(cfg.rl, **recipes.rl_recipe(rl_name, cfg.rl.algo)))
     return replace(cfg, **overrides)
 
 
@@ -129,8 +153,11 @@ def policy_config(task: str, rl: RLConfig, seed: int, reward: str | None = None,
     return config
 
 
-def evaluation_config(policy: str, n_episodes: int, seed: int) -> dict:
-    return {"policy": policy, "n_episodes": n_episodes, "seed": seed}
+def evaluation_config(policy: str, n_episodes: int, seed: int, stochastic: bool = False) -> dict:
+    config = {"policy": policy, "n_episodes": n_episodes, "seed": seed}
+    if stochastic:  # only then: deterministic evaluations keep their hashes
+        config["stochastic"] = True
+    return config
 
 
 def dataset_config(cfg: "PipelineConfig", expert: str, seed: int, checkpoints: str | None = None) -> dict:
@@ -190,17 +217,26 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
     return done
 
 
-def stage_policy(policy_dir: Path, file: str = "policy.zip"):
-    """Deterministic action function of a policy stage's final policy (or one of its checkpoints)."""
-    algo = read_json(policy_dir / "config.json")["config"]["rl"]["algo"]
-    return policy_fn(load_policy(policy_dir / file, algo))
+def stage_policy(policy_dir: Path, file: str = "policy.zip", deterministic: bool = True):
+    """Action function of a policy stage's final policy (or one of its checkpoints): its mean
+    action, or with ``deterministic=False`` actions sampled from it."""
+    try:
+        algo = read_json(policy_dir / "config.json")["config"]["rl"]["algo"]
+        return policy_fn(load_policy(policy_dir / file, algo), deterministic)
+    except (OSError, ValueError, KeyError, EOFError, RuntimeError, zipfile.BadZipFile) as e:  # truncated or edited
+        raise load_error(policy_dir, f"the policy {file}", e) from None
 
 
-def evaluation_stage(root: Path, task: str, policy_dir: Path, n_episodes: int, seed: int) -> Path:
-    config = evaluation_config(policy_dir.name, n_episodes, seed)
+def evaluation_stage(root: Path, task: str, policy_dir: Path, n_episodes: int, seed: int,
+                     stochastic: bool = False) -> Path:
+    """Rollouts of a policy stage on fresh episodes (the same start states for every policy of a
+    seed), with its mean actions or, ``stochastic``, actions sampled from it (torch seeded)."""
+    config = evaluation_config(policy_dir.name, n_episodes, seed, stochastic)
 
     def build(out: Path) -> None:
-        trajectories = evaluate_policy(task, stage_policy(policy_dir), n_episodes, seed=10_000 + seed)
+        torch.manual_seed(10_000 + seed)
+        policy = stage_policy(policy_dir, deterministic=not stochastic)
+        trajectories = evaluate_policy(task, policy, n_episodes, seed=10_000 + seed)
         trajectories.save(out / "rollouts.npz")
         write_json(out / "summary.json", summarize(trajectories))
 
@@ -310,7 +346,8 @@ def check_variants(cfg: PipelineConfig) -> None:
 
 
 def check_run(cfg: PipelineConfig) -> None:
-    """Fail on bad names and sizes before any training."""
+    """Fail on bad names, sizes and ranges before any training (one line; see ``validation.RULES``)."""
+    check_config(cfg)
     spec = tasks.get(cfg.task)
     for fs in cfg.feature_sets:
         spec.resolve(fs)
@@ -321,14 +358,54 @@ def check_run(cfg: PipelineConfig) -> None:
         check_compatible(cfg.task, rl.resolved().algo)
 
 
-def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "run") -> dict:
-    """Run the pipeline for every feature set and seed; write ``root/runs/name/results.json``."""
+def _gt_job(cfg_dict: dict, stages: str, seed: int) -> None:
+    cfg = PipelineConfig.from_dict(cfg_dict)
+    gt_dir = policy_stage(Path(stages), cfg.task, cfg.rl, seed)
+    for stochastic in (False, True):
+        evaluation_stage(Path(stages), cfg.task, gt_dir, cfg.eval_episodes, seed, stochastic)
+
+
+def _pref_job(cfg_dict: dict, stages: str, dataset_dir: str, feature_set: str, seed: int) -> None:
+    cfg, stages = PipelineConfig.from_dict(cfg_dict), Path(stages)
+    reward_dir = reward_stage(stages, cfg, Path(dataset_dir), feature_set, seed)
+    pref_dir = policy_stage(stages, cfg.task, cfg.rl, seed, reward_dir)
+    pref_dir, _ = kl_penalized(stages, cfg, Path(dataset_dir), reward_dir, pref_dir, seed)
+    for stochastic in (False, True):
+        evaluation_stage(stages, cfg.task, pref_dir, cfg.eval_episodes, seed, stochastic)
+
+
+def _build_in_parallel(cfg: PipelineConfig, stages: Path, expert_dir: Path, workers: int) -> None:
+    """Build the GT and PREF branches of every seed in ``workers`` processes (each one torch thread);
+    the shared expert and datasets are built first, here, so no two processes build one stage."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from misreward.artifacts import to_jsonable
+
+    cfg_dict = to_jsonable(cfg)
+    datasets = {seed: dataset_stage(stages, cfg, expert_dir, seed) for seed in cfg.seeds}
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        jobs = [pool.submit(_pref_job, cfg_dict, str(stages), str(datasets[seed]), fs, seed)
+                for seed in cfg.seeds for fs in cfg.feature_sets]
+        jobs += [pool.submit(_gt_job, cfg_dict, str(stages), seed) for seed in cfg.seeds]
+        for job in jobs:
+            job.result()  # the first failure is raised here; finished stages stay cached
+
+
+def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "run", workers: int = 1) -> dict:
+    """Run the pipeline for every feature set and seed; write ``root/runs/name/results.json``.
+
+    ``workers`` > 1 trains the seeds' GT and PREF policies (with their rewards and evaluations) in
+    that many processes at once; the results are the same stages, so the same numbers."""
     root = Path(root)
     stages = root / "stages"
     check_run(cfg)
+    check(int(workers) == workers >= 1, f"workers must be an integer >= 1; got {workers}")
     spec = tasks.get(cfg.task)
     log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
     expert_dir = policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
+    if workers > 1 and not cfg.iterations:
+        _build_in_parallel(cfg, stages, expert_dir, workers)
     expert_eval = read_json(evaluation_stage(stages, cfg.task, expert_dir, cfg.eval_episodes, 0) / "summary.json")
     log.info("expert: true return %.2f, success %.2f", expert_eval["true_return"], expert_eval["success"])
     rows, datasets = [], {}
@@ -339,6 +416,7 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
         random_return = float(test.returns()[test.source == 1.0].mean()) if (test.source == 1.0).any() else float(test.returns().min())
         gt_dir = policy_stage(stages, cfg.task, cfg.rl, seed)
         gt_eval_dir = evaluation_stage(stages, cfg.task, gt_dir, cfg.eval_episodes, seed)
+        gt_stoch_dir = evaluation_stage(stages, cfg.task, gt_dir, cfg.eval_episodes, seed, stochastic=True)
         for fs in cfg.feature_sets:
             reward_dir = reward_stage(stages, cfg, dataset_dir, fs, seed)
             metrics = read_json(reward_dir / "metrics.json")
@@ -352,9 +430,11 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
                 history = iterative.run_rounds(stages, cfg, dataset_dir, fs, seed, reward_dir, pref_dir)
                 reward_dir, pref_dir, pref_eval_dir = (Path(history[-1][k]) for k in ("reward", "policy", "evaluation"))
                 metrics = read_json(reward_dir / "metrics.json")
+            pref_stoch_dir = evaluation_stage(stages, cfg.task, pref_dir, cfg.eval_episodes, seed, stochastic=True)
             model = RewardModel.load(reward_dir)
             columns = spec.resolve(model.feature_names)
-            pref, gt = (Trajectories.load(d / "rollouts.npz") for d in (pref_eval_dir, gt_eval_dir))
+            pref, gt, pref_s, gt_s = (Trajectories.load(d / "rollouts.npz")
+                                      for d in (pref_eval_dir, gt_eval_dir, pref_stoch_dir, gt_stoch_dir))
             # The return PREF optimised: r̂ − λ·logit_D with the penalty, else r̂ itself.
             penalized = PenalizedReward(model, columns, Discriminator.load(disc_dir), cfg.kl_penalty) if disc_dir else None
             objective = lambda t: penalized.returns(t.features, t.mask) if penalized else learned_returns(model, t, columns)  # noqa: E731
@@ -366,9 +446,14 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
                 "objective_pref": float(objective(pref).mean()), "objective_gt": float(objective(gt).mean()),
                 "true_pref": float(pref.returns().mean()), "true_gt": float(gt.returns().mean()),
                 "success_pref": float(pref.success.mean()), "success_gt": float(gt.success.mean()),
+                "learned_pref_stoch": float(learned_returns(model, pref_s, columns).mean()),
+                "learned_gt_stoch": float(learned_returns(model, gt_s, columns).mean()),
+                "true_pref_stoch": float(pref_s.returns().mean()), "true_gt_stoch": float(gt_s.returns().mean()),
+                "success_pref_stoch": float(pref_s.success.mean()), "success_gt_stoch": float(gt_s.success.mean()),
                 "random_return": random_return, "mislabel_rate": metrics["labelling"]["mislabel_rate"],
                 "stages": {"dataset": str(dataset_dir), "reward": str(reward_dir), "pref": str(pref_dir),
                            "gt": str(gt_dir), "pref_eval": str(pref_eval_dir), "gt_eval": str(gt_eval_dir),
+                           "pref_eval_stoch": str(pref_stoch_dir), "gt_eval_stoch": str(gt_stoch_dir),
                            **({"discriminator": str(disc_dir)} if disc_dir else {})},
             })
             if history:

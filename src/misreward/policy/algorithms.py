@@ -249,6 +249,7 @@ def finetune_policy(path: Path, task: str, config: RLConfig, seed: int, out_dir:
     return model
 
 
-def policy_fn(model: BaseAlgorithm):
-    """Deterministic action function of an SB3 model, batched over observations."""
-    return lambda obs: model.predict(obs, deterministic=True)[0]
+def policy_fn(model: BaseAlgorithm, deterministic: bool = True):
+    """Action function of an SB3 model, batched over observations: the mean (deterministic) or
+    sampled actions (drawn from torch's global generator: seed it for repeatable rollouts)."""
+    return lambda obs: model.predict(obs, deterministic=deterministic)[0]

@@ -7,7 +7,7 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
-from misreward import pipeline
+from misreward import pipeline, recipes
 from misreward.errors import MisrewardError
 from misreward.evaluation.table import format_table
 from misreward.policy.algorithms import RLConfig
@@ -16,7 +16,7 @@ from misreward.reward.commands import parse_hidden
 
 
 def config_from_args(args) -> pipeline.PipelineConfig:
-    cfg = pipeline.preset(args.preset, task=args.task or None)
+    cfg = pipeline.preset(args.preset, task=args.task or None, reward_recipe=args.reward_recipe, rl_recipe=args.rl_recipe)
     if args.features:
         cfg = replace(cfg, feature_sets=tuple(s.strip() for s in args.features.split(",")))
     if args.size:
@@ -27,7 +27,7 @@ def config_from_args(args) -> pipeline.PipelineConfig:
         cfg = replace(cfg, seeds=tuple(range(args.seeds)))
     if args.teacher:
         cfg = replace(cfg, teacher=args.teacher)
-    if args.eval_episodes:
+    if args.eval_episodes is not None:  # 0 is refused by check_run, not replaced by the default
         cfg = replace(cfg, eval_episodes=args.eval_episodes)
     if args.data_source:
         cfg = replace(cfg, data_source=args.data_source)
@@ -41,17 +41,19 @@ def config_from_args(args) -> pipeline.PipelineConfig:
     reward = cfg.reward
     if args.hidden is not None:
         reward = replace(reward, hidden=parse_hidden(args.hidden))
-    if args.lr:
+    if args.lr is not None:
         reward = replace(reward, lr=args.lr)
     if args.weight_decay is not None:
         reward = replace(reward, weight_decay=args.weight_decay)
+    if args.batch_pairs is not None:
+        reward = replace(reward, batch_pairs=args.batch_pairs)
     if args.no_normalize:
         reward = replace(reward, normalize=False)
     return replace(cfg, reward=reward)
 
 
-def run_and_report(cfg: pipeline.PipelineConfig, out: Path, name: str) -> dict:
-    results = pipeline.run(cfg, out, name)
+def run_and_report(cfg: pipeline.PipelineConfig, out: Path, name: str, workers: int = 1) -> dict:
+    results = pipeline.run(cfg, out, name, workers=workers)
     html = write_report(results, Path(out) / "runs" / name)
     print(format_table(results["groups"]))
     print(f"\nreport: {html}")
@@ -72,12 +74,16 @@ def _run(args) -> None:
         print_plan(f"run {args.name or args.preset}: {cfg.task}, features {','.join(cfg.feature_sets)}, "
                    f"seeds {','.join(map(str, cfg.seeds))}", Path(args.out) / "stages", [cfg], workers=1)
         return
-    run_and_report(cfg, args.out, args.name or args.preset)
+    run_and_report(cfg, args.out, args.name or args.preset, workers=args.workers or os.cpu_count() or 1)
 
 
 def add_run_options(p, preset: str) -> None:
-    p.add_argument("--preset", default=preset, choices=sorted(pipeline.PRESETS))
+    p.add_argument("--preset", default=preset, choices=pipeline.preset_names())
     p.add_argument("--paper", action="store_const", const="paper", dest="preset", help="shorthand for --preset paper")
+    p.add_argument("--reward-recipe", choices=sorted(recipes.REWARD_RECIPES),
+                   help="how the reward is trained: ours (minibatches, standardised inputs) or paper (one Adam step per pair, lr 0.01, raw inputs)")
+    p.add_argument("--rl-recipe", choices=sorted(recipes.RL_RECIPES),
+                   help="how PREF and GT train: ours, paper (RLlib 1.x SAC: [100, 100], lr 3e-3, a 4096 batch per env step) or paper-fast")
     p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages are cached here)")
     p.add_argument("--name", help="run name (default: the preset's)")
     p.add_argument("--task")
@@ -92,6 +98,7 @@ def add_run_options(p, preset: str) -> None:
     p.add_argument("--hidden")
     p.add_argument("--lr", type=float)
     p.add_argument("--weight-decay", type=float)
+    p.add_argument("--batch-pairs", type=int, help="pairs per reward-learning step (1: the paper's per-pair SGD)")
     p.add_argument("--no-normalize", action="store_true", help="do not standardise the reward model's inputs")
     p.add_argument("--data-source", help="preference trajectories: noise (ε-greedy expert, default) or checkpoints "
                                          "(the expert's RL checkpoints, T-REX)")
@@ -99,6 +106,8 @@ def add_run_options(p, preset: str) -> None:
                    help="train PREF on r̂ − λ·logit of a discriminator of RL vs reward-learning data (default 0)")
     p.add_argument("--plan", action="store_true", help="print the policies and env steps left to train (and the "
                                                        "core-hours at this cache's measured speed); train nothing")
+    p.add_argument("--verify", action="store_true", help="check every reused stage's files against its SHA-256 manifest")
+    p.add_argument("--workers", type=int, help="processes training GT and PREF policies at once (default: one per core)")
     p.set_defaults(func=_run)
 
 
@@ -150,7 +159,7 @@ def add_study_command(sub) -> None:
     p.add_argument("name", help="a study name, 'list', or a JSON study file")
     p.add_argument("--task", help="the task (default: the study's; table1: reacher, feeding and itch_scratching)")
     p.add_argument("--seeds", type=int, help="number of seeds (0..K-1; default: the preset's)")
-    p.add_argument("--preset", default="quick", choices=sorted(pipeline.PRESETS))
+    p.add_argument("--preset", default="quick", choices=pipeline.preset_names())
     p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages cached in OUT/stages, rows in OUT/results)")
     p.add_argument("--address", help="Ray cluster address to join (default: start a local one)")
     p.add_argument("--cpus-per-cell", type=float, default=1, help="CPUs Ray reserves per cell")
@@ -162,6 +171,7 @@ def add_study_command(sub) -> None:
     p.add_argument("--expert-steps", type=int, help="RL steps for the expert in every cell")
     p.add_argument("--plan", action="store_true", help="print the cells, policies and env steps left to train (and "
                                                        "the core-hours at this cache's measured speed); train nothing")
+    p.add_argument("--verify", action="store_true", help="check every reused stage's files against its SHA-256 manifest")
     p.set_defaults(func=_study)
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 from misreward import pipeline
 from misreward.artifacts import to_jsonable
 from misreward.errors import MisrewardError
-from misreward.evaluation.table import verdict
+from misreward.evaluation.table import STOCHASTIC_COLUMNS, verdict
 from misreward.pipeline import PipelineConfig
 from misreward.studies import store
 from misreward.studies.definitions import Cell, Study, build_cells, get_study, hidden_label
@@ -103,6 +103,8 @@ def cell_row(cell: Cell, row: dict, diag: dict | None, seconds: float, run_dir: 
     for k in ("train_acc", "val_acc", "test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt",
               "success_pref", "success_gt", "random_return", "mislabel_rate"):
         out[k] = float(row[k])
+    for k, _ in STOCHASTIC_COLUMNS:  # sampled-action evaluation; NaN in rows made before it existed
+        out[k] = _num(row, k)
     out["objective_pref"], out["objective_gt"] = _num(row, "objective_pref"), _num(row, "objective_gt")  # r̂ − λ·logit_D
     v = verdict(row)
     out["recovered_fraction"], out["misidentified"] = float(v["recovered_fraction"]), bool(v["misidentified"])

@@ -1,0 +1,61 @@
+"""Named recipes: how a reward model or an RL policy is trained, as the paper ran it or as we do.
+
+A recipe is a set of overrides that any preset can take (``misreward run --reward-recipe paper
+--rl-recipe paper``, or ``pipeline.preset("paper", reward_recipe="paper")``); the preset
+``paper-exact`` is the paper preset with both.
+
+**Reward, "paper"** (Alg. 1 of the appendix, as in T-REX's code it builds on): one Adam step per
+labelled pair, lr 0.01 and weight decay 1e-4 (the appendix's Reacher values), raw (unstandardised)
+inputs. "ours" is ``RewardConfig()``: 512-pair minibatches, lr 1e-3, standardised inputs.
+
+**SAC, "paper"** (RLlib 1.x SAC with the appendix's settings): Q and policy nets [100, 100],
+actor, critic and entropy lr 3e-3 (SB3 has one learning rate for all three: the same value),
+train batch 4096, learning_starts 1000, and the time limit treated as terminal (RLlib's
+``no_done_at_end=False``; in SB3, ``handle_timeout_termination=False``). Update-to-data ratio:
+RLlib 1.x's DQN/SAC execution plan alternates a store op and a replay-and-train op round robin
+with weights ``calculate_rr_weights`` = [1, 1] when ``training_intensity`` is None; a store op
+adds one rollout fragment (SAC's ``rollout_fragment_length`` = 1, ``num_workers`` = 0, one env),
+so it trains **one batch of 4096 per env step**. SB3 expresses that exactly with one env,
+``train_freq=1``, ``gradient_steps=1``. ``timesteps_per_iteration=400`` only sets RLlib's
+reporting interval. Defaults that already agree: buffer 1e6, tau 5e-3, target update every step,
+initial α 1, target entropy −|A|, twin Q, ReLU, squashed Gaussian. It costs ~16x today's recipe per
+env step (a 4096 batch per step): about 90 ms per update here, ~1 day of a core per 1M steps.
+"paper-fast" keeps everything but takes one update per 8 env steps (8 envs), ~8x cheaper.
+"""
+
+from __future__ import annotations
+
+from misreward.errors import MisrewardError
+
+REWARD_RECIPES: dict[str, dict] = {
+    "ours": {},
+    "paper": {"batch_pairs": 1, "lr": 0.01, "weight_decay": 1e-4, "normalize": False},
+}
+
+_PAPER_SAC = {"policy_kwargs": {"net_arch": [100, 100]}, "learning_rate": 3e-3, "batch_size": 4096,
+              "learning_starts": 1000, "train_freq": 1, "gradient_steps": 1,
+              "replay_buffer_kwargs": {"handle_timeout_termination": False}}
+# (algorithm, recipe) -> RLConfig fields; "ours" is the preset's own RL.
+RL_RECIPES: dict[str, dict[str, dict]] = {
+    "ours": {},
+    "paper": {"sac": {"n_envs": 1, "kwargs": _PAPER_SAC}},
+    "paper-fast": {"sac": {"n_envs": 8, "kwargs": _PAPER_SAC}},
+}
+
+
+def reward_recipe(name: str) -> dict:
+    if name not in REWARD_RECIPES:
+        raise MisrewardError(f"unknown reward recipe {name!r}; use one of {', '.join(REWARD_RECIPES)}")
+    return dict(REWARD_RECIPES[name])
+
+
+def rl_recipe(name: str, algo: str) -> dict:
+    """The RLConfig fields of an RL recipe for ``algo``; a recipe without that algorithm is an error."""
+    if name not in RL_RECIPES:
+        raise MisrewardError(f"unknown RL recipe {name!r}; use one of {', '.join(RL_RECIPES)}")
+    if name == "ours":
+        return {}
+    if algo not in RL_RECIPES[name]:
+        raise MisrewardError(f"RL recipe {name!r} is defined for {', '.join(RL_RECIPES[name])}, not {algo}; "
+                             f"the task's preset already uses the paper's {algo.upper()} settings where it has them")
+    return {k: (dict(v) if isinstance(v, dict) else v) for k, v in RL_RECIPES[name][algo].items()}
