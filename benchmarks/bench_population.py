@@ -16,6 +16,7 @@ with other jobs still gives comparable figures; wall-clock rates are printed bes
 import argparse
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -60,7 +61,7 @@ def evaluate(fn, seed: int, episodes: int) -> dict:
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--updates", type=int, default=1500, help="gradient updates per throughput run")
-    ap.add_argument("--widths", type=int, nargs="+", default=[100, 256])
+    ap.add_argument("--widths", type=int, nargs="*", default=[100, 256], help="none: skip the throughput part")
     ap.add_argument("--ks", type=int, nargs="+", default=[1, 3, 9])
     ap.add_argument("--curve-steps", type=int, default=60_000, help="0 skips the learning-curve check")
     ap.add_argument("--curve-width", type=int, default=100)
@@ -69,11 +70,15 @@ def main():
     args = ap.parse_args()
     print(f"machine: {machine()}", flush=True)
     steps = DEFAULT_KWARGS["sac"]["learning_starts"] + args.updates * DEFAULT_N_ENVS["sac"]
-    print(f"throughput: Reacher SAC, {steps} env steps per policy ({args.updates} updates), one torch thread", flush=True)
+    if args.widths:
+        print(f"throughput: Reacher SAC, {steps} env steps per policy ({args.updates} updates), one torch thread", flush=True)
     sb3 = {}
-    for width in args.widths:
+    if args.widths:  # untimed warm-up: first calls (imports, TensorBoard, allocator) would count against SB3
+        sb3_rate(args.widths[0], 300), population_rate(args.widths[0], 1, 300)
+    for width in args.widths:  # SB3 first, so every population row compares with every width
         sb3[width], wall = sb3_rate(width, steps)
         print(f"  [{width},{width}] SB3          {sb3[width]:6.0f} env steps per CPU-s per policy (wall: {wall:.0f}/s)", flush=True)
+    for width in args.widths:
         for k in args.ks:
             rate, wall = population_rate(width, k, steps)
             vs = ", ".join(f"{k * rate / sb3[w]:.1f}x SB3 [{w},{w}]" for w in sorted(sb3))
@@ -83,23 +88,37 @@ def main():
         return
     w = args.curve_width
     print(f"learning curves: Reacher SAC [{w},{w}], {args.curve_steps} steps, true reward, seeds {args.seeds}; "
-          f"final deterministic policy on {args.episodes} episodes", flush=True)
-    models, cpu = {}, {"SB3": 0.0}
-    for seed in args.seeds:
-        seconds, _ = timed(lambda: models.setdefault(seed, train_policy(
-            TASK, RLConfig("sac", args.curve_steps, kwargs=kwargs(w)), seed, tempfile.mkdtemp(), desc=f"SB3 seed {seed}")[0]))
-        cpu["SB3"] += seconds
-    pop = population(w, args.seeds, args.curve_steps)
-    cpu["population"], _ = timed(lambda: pop.train(args.curve_steps))
-    policies = {"SB3": [policy_fn(models[s]) for s in args.seeds],
-                "population": [PolicyActor(pop.agent.policy_record(i, pop.low, pop.high)).policy_fns()[0] for i in range(len(args.seeds))]}
-    for name, fns in policies.items():
-        rows = [evaluate(fn, seed, args.episodes) for fn, seed in zip(fns, args.seeds)]
+          f"final deterministic policy on {args.episodes} episodes; each SB3 seed and the population in its own process", flush=True)
+    with ProcessPoolExecutor(len(args.seeds) + 1) as pool:
+        jobs = {"SB3": [pool.submit(sb3_curve, w, args.curve_steps, [s], args.episodes) for s in args.seeds],
+                "population": [pool.submit(population_curve, w, args.curve_steps, args.seeds, args.episodes)]}
+        done = {name: [f.result() for f in futures] for name, futures in jobs.items()}
+    for name, parts in done.items():
+        rows, cpu = [r for part, _ in parts for r in part], sum(c for _, c in parts)
         returns, success = np.array([r["true_return"] for r in rows]), np.array([r["success"] for r in rows])
         per_seed = ", ".join(f"{r:.2f}/{s:.2f}" for r, s in zip(returns, success))
         print(f"  {name:10s} true return {returns.mean():7.2f} ± {returns.std():.2f}, success {success.mean():.2f} "
-              f"(per seed return/success: {per_seed}); training {cpu[name] / 60:.1f} CPU-min", flush=True)
+              f"(per seed return/success: {per_seed}); training {cpu / 60:.1f} CPU-min", flush=True)
 
+
+def sb3_curve(width: int, steps: int, seeds, episodes: int) -> tuple[list[dict], float]:
+    """Each seed trained by SB3: its final policy's evaluation, and the training's CPU seconds."""
+    rows, cpu = [], 0.0
+    for seed in seeds:
+        models = []
+        seconds, _ = timed(lambda: models.append(train_policy(TASK, RLConfig("sac", steps, kwargs=kwargs(width)), seed,
+                                                              tempfile.mkdtemp(), desc=f"SB3 seed {seed}")[0]))
+        rows.append(evaluate(policy_fn(models[0]), seed, episodes))
+        cpu += seconds
+    return rows, cpu
+
+
+def population_curve(width: int, steps: int, seeds, episodes: int) -> tuple[list[dict], float]:
+    """The seeds trained as one population: each member's evaluation, and the training's CPU seconds."""
+    pop = population(width, seeds, steps)
+    seconds, _ = timed(lambda: pop.train(steps))
+    actors = [PolicyActor(pop.agent.policy_record(i, pop.low, pop.high)) for i in range(len(seeds))]
+    return [evaluate(a.policy_fns()[0], seed, episodes) for a, seed in zip(actors, seeds)], seconds
 
 if __name__ == "__main__":
     main()

@@ -29,7 +29,7 @@ def _actor(population: Population, i: int) -> torch.Tensor:
 
 
 def _policy(stage) -> torch.Tensor:
-    return torch.cat([v.flatten() for v in torch.load(stage / "policy.pt", weights_only=False)["actor"].values()])
+    return torch.cat([v.flatten() for v in torch.load(stage / "policy.pt", weights_only=True)["actor"].values()])
 
 
 def test_a_member_trains_as_it_would_alone_and_on_its_own_reward():
@@ -73,6 +73,12 @@ def test_each_member_lands_as_its_own_policy_stage(landed):
     assert train_population(jobs) == dirs  # cached: nothing trains again
 
 
+def test_a_corrupt_population_policy_fails_in_one_line(landed, tmp_path):
+    (tmp_path / "policy.pt").write_bytes((landed[2][0] / "policy.pt").read_bytes()[:100])
+    with pytest.raises(MisrewardError, match="corrupt population policy"):
+        load_stage_policy(tmp_path)
+
+
 def test_a_sigkilled_population_resumes_every_member_from_its_last_piece(landed, tmp_path):
     _, _, unbroken = landed
     root = tmp_path / "killed"
@@ -87,7 +93,7 @@ def test_a_sigkilled_population_resumes_every_member_from_its_last_piece(landed,
             f"train_population([PolicyJob(r, 'reacher', rl, 0), PolicyJob(r, 'reacher', rl, 0, r / 'rewards' / 'r0')])")
     job = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.DEVNULL)
     second = jobs[1].pieces_dir / "piece_001.pt"
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # generous: a machine shared with experiments can be very slow
     while not second.exists() and time.time() < deadline and job.poll() is None:
         time.sleep(0.02)
     job.kill()

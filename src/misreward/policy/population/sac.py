@@ -11,6 +11,7 @@ and reward (the true one or a learned ``RewardFn``). The update follows SB3's SA
 from __future__ import annotations
 
 import math
+import pickle
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -177,7 +178,7 @@ class PopulationSAC(torch.nn.Module):
     def policy_record(self, i: int, low: np.ndarray, high: np.ndarray) -> dict:
         """What ``PolicyActor`` needs: member ``i``'s actor and the action bounds."""
         return {"format": POLICY_FORMAT, "sizes": self.actor.sizes, "actor": rows(self.actor.state_dict(), i, i + 1),
-                "low": low, "high": high}
+                "low": torch.as_tensor(low), "high": torch.as_tensor(high)}  # tensors: loadable with weights_only
 
 
 class ReplayBuffer:
@@ -324,9 +325,11 @@ class PolicyActor:
     @staticmethod
     def load(path: Path) -> "PolicyActor":
         try:
-            return PolicyActor(torch.load(Path(path), weights_only=False))
+            return PolicyActor(torch.load(Path(path), weights_only=True))
         except FileNotFoundError:
             raise MisrewardError(f"no population policy at {path}; train the stage first") from None
+        except (RuntimeError, EOFError, KeyError, pickle.UnpicklingError) as e:
+            raise MisrewardError(f"corrupt population policy at {path} ({type(e).__name__}); delete its stage and retrain it") from None
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = True, generator: torch.Generator | None = None) -> np.ndarray:

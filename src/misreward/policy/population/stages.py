@@ -127,9 +127,11 @@ def _train(jobs: list[PolicyJob], rl: RLConfig, settings: SACSettings, desc: str
         job.pieces_dir.mkdir(parents=True, exist_ok=True)
     records = [_finished(job.pieces_dir, len(pieces)) for job in jobs]
     start = min(len(r) for r in records)
+    if start == len(pieces):  # killed after the last piece, before landing: nothing to train
+        return
     population = Population(jobs[0].task, settings, [job.member() for job in jobs], rl.n_envs, rl.steps)
     if start:
-        population.load_members([{**torch.load(_piece(job.pieces_dir, start - 1), weights_only=False),
+        population.load_members([{**torch.load(_piece(job.pieces_dir, start - 1), weights_only=True),
                                   "buffer": dict(np.load(_buffer(job.pieces_dir, start - 1)))} for job in jobs])
     bar = Progress(sum(pieces[start:]), f"{desc} ({len(jobs)} {rl.algo} policies, {jobs[0].task})", "step")
     for k in range(start, len(pieces)):
@@ -162,7 +164,7 @@ def _land(job: PolicyJob, rl: RLConfig) -> None:
     def build(out: Path) -> None:
         records = _finished(pieces_dir, n)
         check(len(records) == n, f"population member {job.directory.name} has {len(records)} of {n} pieces; rerun to finish it")
-        torch.save(torch.load(_piece(pieces_dir, n - 1), weights_only=False)["policy"], out / POLICY_FILE)
+        torch.save(torch.load(_piece(pieces_dir, n - 1), weights_only=True)["policy"], out / POLICY_FILE)
         if n > 1:  # the stage keeps its pieces (the policy after each chunk), not their buffers
             shutil.copytree(pieces_dir, out / "pieces", ignore=shutil.ignore_patterns("*.npz"))
         seconds = sum(r["seconds"] for r in records)
