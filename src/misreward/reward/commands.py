@@ -6,7 +6,7 @@ from pathlib import Path
 
 from misreward.errors import MisrewardError
 from misreward.reward.arrays import eval_on_arrays, load_array, read_feature_names, train_on_arrays
-from misreward.reward.train import RewardConfig
+from misreward.reward.train import SAMPLERS, RewardConfig
 from misreward.validation import check_fields, check_value
 
 
@@ -32,11 +32,16 @@ def add_reward_options(p) -> None:
     p.add_argument("--max-epochs", type=int, default=d.max_epochs)
     p.add_argument("--patience", type=int, default=d.patience)
     p.add_argument("--no-normalize", action="store_true", help="do not standardise the inputs")
+    p.add_argument("--sampler", choices=SAMPLERS, default=d.sampler,
+                   help="a step trains on random pairs, or on all pairs among random trajectories (several times faster)")
+    p.add_argument("--folds", type=int, default=d.folds, help="K >= 2: choose the epochs by K-fold cross-validation (small data)")
+    p.add_argument("--no-output-bias", action="store_true", help="no bias on the output layer (the paper's network)")
 
 
 def reward_config(args) -> RewardConfig:
     config = RewardConfig(parse_hidden(args.hidden), args.lr, args.weight_decay, args.batch_pairs,
-                          args.max_epochs, args.patience, not args.no_normalize)
+                          args.max_epochs, args.patience, not args.no_normalize, args.sampler, args.folds,
+                          not args.no_output_bias)
     check_fields(config, "reward")
     return config
 

@@ -1,24 +1,50 @@
-"""Bradley-Terry reward learning, vectorised over pairs.
+"""Bradley-Terry reward learning.
 
-Each step computes the returns of every trajectory in the minibatch with one batched forward
-pass; the pairs index into those returns. The loss is the cross-entropy between the label
-P(second preferred) and sigmoid(R_second - R_first).
+The loss is the cross-entropy between the label P(second preferred) and
+sigmoid(R_second - R_first), minimised by Adam with (coupled) weight decay. After every epoch the
+validation loss decides early stopping (``patience``) and the best-validation weights are kept.
+How a step picks its pairs:
+
+- ``sampler="pairs"`` (the default): minibatches of ``batch_pairs`` random pairs, each step one
+  batched forward pass over the trajectories its pairs touch. At 512 pairs of ~300 trajectories
+  that is nearly all of them, so an epoch costs ~80 full passes.
+- ``batch_pairs=1`` with that sampler is the paper's Alg. 1, one Adam step per pair. It runs as a
+  TorchScript loop with hand-written backprop doing the floating-point operations autograd and
+  ``torch.optim.Adam`` do, in the same order, so it gives the plain loop's weights (tested).
+- ``sampler="trajectories"``: each step takes every labelled pair among k random trajectories,
+  k chosen so that a step holds about ``batch_pairs`` pairs (33 trajectories for 512). An epoch
+  has as many steps as with "pairs", but each step's forward pass covers k trajectories instead
+  of nearly all. Every pair is in a step's subset with the same probability, so the step's mean
+  loss estimates the mean over all pairs without bias.
+
+``folds=K`` (K >= 2) replaces early stopping on ``val``, which is noise when ``val`` has a few
+trajectories: K-fold cross-validation over the training trajectories (each fold trained for
+``max_epochs``) finds the epoch where the held-out loss pooled over all folds is lowest, and the
+model then trains on all training pairs for that many epochs; ``val`` is only reported.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
+import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
+from typing import Callable, List
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import Tensor, nn
 
 from misreward.errors import check
 from misreward.progress import Progress
 from misreward.reward.model import RewardModel
 from misreward.threads import torch_threads
+from misreward.validation import check_fields, check_value
+
+SAMPLERS = ("pairs", "trajectories")
+ADDED_FIELDS = ("sampler", "folds", "output_bias")  # recorded (and hashed) only when not at their defaults
 
 
 @dataclass
@@ -30,6 +56,15 @@ class RewardConfig:
     max_epochs: int = 100
     patience: int = 10
     normalize: bool = True  # standardise inputs with the training features' mean and std
+    sampler: str = "pairs"  # what a step trains on: random pairs, or all pairs among random trajectories
+    folds: int = 0  # >= 2: choose the number of epochs by K-fold cross-validation instead of early stopping
+    output_bias: bool = True  # False: no bias on the output layer (the paper's reward network)
+
+    def record(self) -> dict:
+        """The fields as stages record (and hash) them: fields added later only where they differ
+        from their defaults, so existing reward stages keep their hashes."""
+        defaults = {f.name: f.default for f in fields(self)}
+        return {k: v for k, v in asdict(self).items() if k not in ADDED_FIELDS or v != defaults[k]}
 
 
 @dataclass
@@ -50,6 +85,7 @@ class PreferenceSet:
         check(len(self.pairs) == len(self.labels), f"{len(self.pairs)} pairs but {len(self.labels)} labels")
         check(len(self.pairs) > 0, "no labelled pairs to learn from (did the teacher skip them all?)")
         check(self.pairs.min() >= 0 and self.pairs.max() < n, f"pair indices must lie in [0, {n}); got [{self.pairs.min()}, {self.pairs.max()}]")
+        check(bool((self.pairs[:, 0] != self.pairs[:, 1]).all()), "a pair joins a trajectory with itself; pairs need two different trajectories")
         check(bool(((self.labels >= 0) & (self.labels <= 1)).all()), "labels must be probabilities in [0, 1]")
 
     def tensors(self):
@@ -59,6 +95,15 @@ class PreferenceSet:
             self._tensors = (torch.as_tensor(self.features, dtype=torch.float32), torch.as_tensor(mask, dtype=torch.float32),
                              torch.as_tensor(self.pairs), torch.as_tensor(self.labels))
         return self._tensors
+
+    def subset(self, index: np.ndarray) -> "PreferenceSet":
+        """The trajectories ``index`` and the labelled pairs among them."""
+        index = np.asarray(index)
+        local = np.full(len(self.features), -1)
+        local[index] = np.arange(len(index))
+        pairs = local[self.pairs]
+        keep = (pairs >= 0).all(1)
+        return PreferenceSet(self.features[index], pairs[keep], self.labels[keep], self.lengths[index])
 
 
 def pair_logits(model: RewardModel, data: PreferenceSet, pair_index: torch.Tensor | None = None) -> torch.Tensor:
@@ -88,12 +133,19 @@ def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[s
                  config: RewardConfig = RewardConfig(), seed: int = 0,
                  init: RewardModel | None = None) -> tuple[RewardModel, dict]:
     """Fit a reward model by Bradley-Terry with Adam + weight decay and early stopping on the
-    validation loss; returns the best-validation model and its metrics.
+    validation loss (or a cross-validated number of epochs, ``config.folds``); returns the model
+    and its metrics.
 
     :param init: fine-tune a copy of this model (its architecture, weights and input
-        standardisation; ``config.hidden`` and ``config.normalize`` are then unused) instead of
-        a freshly initialised one. ``init`` itself is left unchanged.
+        standardisation; ``config.hidden``, ``config.normalize`` and ``config.output_bias`` are then
+        unused) instead of a freshly initialised one. ``init`` itself is left unchanged.
     """
+    check_fields(config, "reward")  # lr, weight decay, batch, epochs, patience: one line before any epoch
+    check_value("seed", seed)
+    check(config.sampler in SAMPLERS, f"unknown reward sampler {config.sampler!r}; use one of {', '.join(SAMPLERS)}")
+    check(isinstance(config.folds, int) and (config.folds == 0 or 2 <= config.folds <= len(train.features)),
+          f"folds must be 0 (early stopping on the validation set) or 2..{len(train.features)} (the training "
+          f"trajectories) to choose the epochs by cross-validation; got {config.folds!r}")
     with torch_threads():
         return _train_reward(train, val, feature_names, config, seed, init)
 
@@ -104,24 +156,31 @@ def _train_reward(train, val, feature_names, config, seed, init):
     if init is not None:
         check(init.feature_names == list(feature_names),
               f"the initial reward model reads features {init.feature_names} but the data has {list(feature_names)}")
+    start = time.time()
+    cv = _cross_validate(train, feature_names, config, seed, init) if config.folds else None
+    model, history, best_epoch = _fit(train, val, feature_names, config, seed, init, cv["epochs"] if cv else None)
+    train_metrics, val_metrics = evaluate(model, train), evaluate(model, val)
+    metrics = {"train_accuracy": train_metrics["accuracy"], "val_accuracy": val_metrics["accuracy"],
+               "train_loss": train_metrics["loss"], "val_loss": val_metrics["loss"],
+               "epochs": len(history), "best_epoch": best_epoch, "seconds": time.time() - start,
+               "n_train_pairs": train_metrics["n_pairs"], "n_val_pairs": val_metrics["n_pairs"], "history": history}
+    if cv:
+        metrics["cross_validation"] = cv
+    return model, metrics
+
+
+def _fit(train, val, feature_names, config, seed, init, epochs=None):
+    """Train a seeded model; with ``epochs``, exactly that many (the last weights), else up to
+    ``max_epochs`` with early stopping (the best-validation weights). -> (model, history, best epoch)"""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     model = copy.deepcopy(init) if init is not None else _fresh_model(train, feature_names, config)
-    opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    labels = train.tensors()[3]
-    n_pairs = len(labels)
+    run_epoch = _epoch_runner(model, train, config)
     best, best_state, best_epoch, stale, history = float("inf"), copy.deepcopy(model.state_dict()), 0, 0, []
-    start = time.time()
-    with Progress(config.max_epochs, "reward model", "epoch") as bar:
-        for epoch in range(1, config.max_epochs + 1):
+    with Progress(epochs or config.max_epochs, "reward model", "epoch") as bar:
+        for epoch in range(1, (epochs or config.max_epochs) + 1):
             model.train()
-            order = torch.as_tensor(rng.permutation(n_pairs))
-            for lo in range(0, n_pairs, config.batch_pairs):
-                idx = order[lo:lo + config.batch_pairs]
-                loss = F.binary_cross_entropy_with_logits(pair_logits(model, train, idx), labels[idx])
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
+            run_epoch(rng)
             val_metrics = evaluate(model, val)
             history.append({"epoch": epoch, "val_loss": val_metrics["loss"], "val_accuracy": val_metrics["accuracy"]})
             bar.update()
@@ -129,16 +188,32 @@ def _train_reward(train, val, feature_names, config, seed, init):
                 best, best_state, best_epoch, stale = val_metrics["loss"], copy.deepcopy(model.state_dict()), epoch, 0
             else:
                 stale += 1
-                if stale >= config.patience:
+                if stale >= config.patience and not epochs:
                     break
-    model.load_state_dict(best_state)
+    if epochs:
+        best_epoch = epochs
+    else:
+        model.load_state_dict(best_state)
     model.eval()
-    train_metrics, val_metrics = evaluate(model, train), evaluate(model, val)
-    metrics = {"train_accuracy": train_metrics["accuracy"], "val_accuracy": val_metrics["accuracy"],
-               "train_loss": train_metrics["loss"], "val_loss": val_metrics["loss"],
-               "epochs": epoch, "best_epoch": best_epoch, "seconds": time.time() - start,
-               "n_train_pairs": n_pairs, "n_val_pairs": val_metrics["n_pairs"], "history": history}
-    return model, metrics
+    return model, history, best_epoch
+
+
+def _cross_validate(train, feature_names, config, seed, init) -> dict:
+    """K-fold over the training trajectories: each fold trains for ``max_epochs`` on the others and
+    records its held-out loss after every epoch; the budget is the epoch where the held-out loss,
+    pooled over the folds' pairs, is lowest."""
+    n = len(train.features)
+    folds = np.array_split(np.random.default_rng(seed).permutation(n), config.folds)
+    curves, weights = [], []
+    for k, held in enumerate(folds):
+        fold_train, fold_val = train.subset(np.setdiff1d(np.arange(n), held)), train.subset(held)
+        check(len(fold_train.pairs) > 0 and len(fold_val.pairs) > 0,
+              f"fold {k + 1} of {config.folds} has no labelled pairs to train on or to validate with; use fewer folds")
+        _, history, _ = _fit(fold_train, fold_val, feature_names, config, seed, init, config.max_epochs)
+        curves.append([h["val_loss"] for h in history])
+        weights.append(len(fold_val.pairs))
+    pooled = np.average(curves, axis=0, weights=weights)
+    return {"folds": config.folds, "epochs": int(np.argmin(pooled)) + 1, "val_loss": pooled.round(6).tolist()}
 
 
 def _fresh_model(train: PreferenceSet, feature_names: list[str], config: RewardConfig) -> RewardModel:
@@ -148,4 +223,146 @@ def _fresh_model(train: PreferenceSet, feature_names: list[str], config: RewardC
         steps = train.features[mask]
         mean, std = steps.mean(0), steps.std(0)
         std = np.where(std > 1e-6, std, 1.0)  # constant features (e.g. Reacher's z offset) pass through
-    return RewardModel(feature_names, config.hidden, mean, std)
+    return RewardModel(feature_names, config.hidden, mean, std, output_bias=config.output_bias)
+
+
+# -- one epoch of updates, per sampler ---------------------------------------------------------
+def _epoch_runner(model: RewardModel, data: PreferenceSet, config: RewardConfig) -> Callable[[np.random.Generator], None]:
+    if config.sampler == "trajectories":
+        return _trajectory_epochs(model, data, config)
+    if config.batch_pairs == 1:
+        return _per_pair_epochs(model, data, config)
+    return _pair_epochs(model, data, config)
+
+
+def _pair_epochs(model, data, config):
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    labels = data.tensors()[3]
+
+    def run(rng):
+        order = torch.as_tensor(rng.permutation(len(labels)))
+        for lo in range(0, len(labels), config.batch_pairs):
+            idx = order[lo:lo + config.batch_pairs]
+            loss = F.binary_cross_entropy_with_logits(pair_logits(model, data, idx), labels[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    return run
+
+
+def _trajectory_epochs(model, data, config):
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, fused=True)
+    features, mask, _, labels = data.tensors()
+    n = len(features)
+    density = len(labels) / (n * (n - 1) / 2)  # labelled share of all pairs (teachers may skip some)
+    k = min(n, math.ceil((1 + math.sqrt(1 + 8 * config.batch_pairs / density)) / 2))  # k(k-1)/2 * density ~ batch
+    steps = math.ceil(len(labels) / config.batch_pairs)  # as many steps an epoch as the "pairs" sampler
+    table = _pair_table(data.pairs, n)
+
+    def run(rng):
+        for _ in range(steps):
+            chosen = torch.as_tensor(rng.choice(n, k, replace=False))
+            ids = table[:, chosen[:, None], chosen[None, :]]  # the labelled pairs among them: (copy, first, second)
+            _, first, second = (ids >= 0).nonzero(as_tuple=True)
+            if not len(first):
+                continue
+            returns = model.returns(features[chosen], mask[chosen])
+            loss = F.binary_cross_entropy_with_logits(returns[second] - returns[first], labels[ids[ids >= 0]])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    return run
+
+
+def _pair_table(pairs: np.ndarray, n: int) -> torch.Tensor:
+    """(copies, n, n) pair indices, -1 where no pair: entry [c, i, j] is the c-th labelled (i, j)."""
+    key = pairs[:, 0] * n + pairs[:, 1]
+    order = np.argsort(key, kind="stable")
+    _, start, count = np.unique(key[order], return_index=True, return_counts=True)
+    copy_of = np.empty(len(key), np.int64)
+    copy_of[order] = np.arange(len(key)) - np.repeat(start, count)  # 0 for a pair's first label, 1 for a repeat, ...
+    table = np.full((count.max(), n, n), -1, np.int32 if len(key) < 2**31 else np.int64)
+    table[copy_of, pairs[:, 0], pairs[:, 1]] = np.arange(len(key))
+    return torch.from_numpy(table)
+
+
+def _per_pair_epochs(model, data, config):
+    """Alg. 1's epochs in TorchScript. Parameters and Adam moments live in flat vectors (Adam is
+    elementwise, so one update of the concatenation equals one per parameter); the model's
+    parameters are refreshed from them after each epoch."""
+    params = list(model.parameters())
+    flat = nn.utils.parameters_to_vector(params).detach().clone()
+    views, at = [], 0
+    for p in params:
+        views.append(flat[at:at + p.numel()].view_as(p))
+        at += p.numel()
+    view_of = {id(p): v for p, v in zip(params, views)}
+    linears = [m for m in model.net if isinstance(m, nn.Linear)]
+    weights = [view_of[id(m.weight)] for m in linears]
+    biases = [view_of[id(m.bias)] for m in linears if m.bias is not None]
+    slopes = {m.negative_slope for m in model.net if isinstance(m, nn.LeakyReLU)}
+    check(len(slopes) <= 1 and len(params) == len(weights) + len(biases), "the per-pair trainer needs an MLP of Linear and LeakyReLU layers")
+    slope = slopes.pop() if slopes else 0.0  # unused by a linear model
+    features, mask, pairs, labels = data.tensors()
+    with torch.no_grad():
+        x = ((features - model.mean) / model.std).contiguous()  # the model's own standardisation, once
+    # Autograd's batch holds the pair's two trajectories in ascending order (torch.unique).
+    ordered, signs = pairs.sort(1).values, torch.where(pairs[:, :1] < pairs[:, 1:], torch.tensor([[-1.0, 1.0]]), torch.tensor([[1.0, -1.0]]))
+    exp_avg, exp_avg_sq, state = torch.zeros_like(flat), torch.zeros_like(flat), {"step": 0}
+
+    def run(rng):
+        order = torch.as_tensor(rng.permutation(len(labels)))
+        state["step"] = _per_pair_script()(x, mask, ordered, signs, labels, order, flat, weights, biases, exp_avg, exp_avg_sq,
+                                           state["step"], config.lr, config.weight_decay, slope)
+        with torch.no_grad():
+            for p, v in zip(params, views):
+                p.copy_(v)
+    return run
+
+
+def _per_pair_epoch(x: Tensor, mask: Tensor, pairs: Tensor, signs: Tensor, labels: Tensor, order: Tensor,
+                    flat: Tensor, weights: List[Tensor], biases: List[Tensor], exp_avg: Tensor, exp_avg_sq: Tensor,
+                    step: int, lr: float, weight_decay: float, slope: float) -> int:
+    """One Adam step per pair in ``order``, updating ``flat`` (which ``weights`` and ``biases`` view)
+    in place; returns the step count. Mirrors autograd and torch.optim.Adam op for op."""
+    beta1, beta2, eps = 0.9, 0.999, 1e-8
+    t, d = x.shape[1], x.shape[2]
+    n_layers = len(weights)
+    output_bias = len(biases) == n_layers
+    for k in range(order.shape[0]):
+        p = int(order[k])
+        h = x.index_select(0, pairs[p]).reshape(2 * t, d)
+        m = mask.index_select(0, pairs[p])
+        inputs: List[Tensor] = [h]
+        pre: List[Tensor] = []
+        for layer in range(n_layers - 1):
+            z = torch.addmm(biases[layer], h, weights[layer].t())
+            h = F.leaky_relu(z, slope)
+            pre.append(z)
+            inputs.append(h)
+        r = torch.addmm(biases[n_layers - 1], h, weights[n_layers - 1].t()) if output_bias else torch.mm(h, weights[n_layers - 1].t())
+        sign = signs[p].unsqueeze(1)
+        logit = ((r.reshape(2, t) * m).sum(1) * sign.squeeze(1)).sum()
+        g = (m * sign * (torch.sigmoid(logit) - labels[p])).reshape(2 * t, 1)  # dloss / dr
+        grads: List[Tensor] = []  # built from the last layer back, bias before weight
+        for layer in range(n_layers - 1, -1, -1):
+            if layer < n_layers - 1 or output_bias:
+                grads.append(g.sum(0))
+            grads.append(torch.mm(g.t(), inputs[layer]))
+            if layer > 0:
+                g = torch.ops.aten.leaky_relu_backward(torch.mm(g, weights[layer]), pre[layer - 1], slope, False)
+        grads.reverse()
+        grad = torch.cat([gr.reshape(-1) for gr in grads]).add(flat, alpha=weight_decay)
+        step += 1
+        exp_avg.lerp_(grad, 1 - beta1)
+        exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+        bias_correction1 = 1 - beta1 ** float(step)
+        bias_correction2 = 1 - beta2 ** float(step)
+        denom = (exp_avg_sq.sqrt() / (bias_correction2 ** 0.5)).add_(eps)
+        flat.addcdiv_(exp_avg, denom, value=-lr / bias_correction1)
+    return step
+
+
+@functools.cache
+def _per_pair_script():
+    return torch.jit.script(_per_pair_epoch)  # compiled on first use, not at import
