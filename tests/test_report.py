@@ -57,7 +57,9 @@ def test_rollout_gifs_show_pref_and_gt_side_by_side(report):
     gifs = sorted((rep / "media").glob("rollout_*.gif"))
     assert len(gifs) == 3
     im = Image.open(gifs[0])
-    assert im.n_frames == 51  # Reacher: the reset frame and 50 steps
+    # Reacher: 3 episodes of the reset frame and 50 steps, each end held (the GIF writer merges
+    # identical frames, so the held ones and any still steps count once)
+    assert 3 * 30 < im.n_frames <= 3 * 51
     w, h = im.size
     assert w == 2 * h + 4
     im.seek(30)
@@ -69,10 +71,10 @@ def test_rollout_gifs_show_pref_and_gt_side_by_side(report):
     # started equal (frame 0, same episode seed).
     def frame(path, t):
         g = Image.open(path)
-        g.seek(t)
+        g.seek(t % g.n_frames)
         return np.asarray(g.convert("RGB"), dtype=float)
 
-    a, b = frame(gifs[0], 50), frame(gifs[1], 50)
+    a, b = frame(gifs[0], -1), frame(gifs[1], -1)
     assert np.abs(a[20:, h + 4:] - b[20:, h + 4:]).mean() < 3.0
     f0 = frame(gifs[0], 0)
     assert np.abs(f0[20:, :h] - f0[20:, h + 4:]).mean() < 3.0

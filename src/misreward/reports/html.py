@@ -16,8 +16,8 @@ from pathlib import Path
 import pandas as pd
 
 from misreward.artifacts import read_json
-from misreward.errors import MisrewardError, check
-from misreward.evaluation.table import COLUMNS, format_table
+from misreward.errors import check
+from misreward.evaluation.table import COLUMNS
 from misreward.reports import figures
 from misreward.reports.rounds import rounds_figure
 from misreward.reports.rollouts import try_gif
@@ -28,7 +28,7 @@ log = logging.getLogger("misreward")
 STYLE = """body{font-family:sans-serif;margin:1.5em;max-width:1400px}table{border-collapse:collapse;margin:.5em 0 1.5em}
 td,th{border:1px solid #bbb;padding:3px 7px;text-align:right;font-size:13px}th{background:#eee}td.l,th.l{text-align:left}
 img{max-width:100%}.gifs img{margin:4px}.bad{color:#b00}.ok{color:#070}figure{display:inline-block;margin:6px}
-figcaption{font-size:12px;color:#444}"""
+figcaption{font-size:12px;color:#444}.lead p{font-size:15px;max-width:62em;line-height:1.4}"""
 
 
 def esc(x) -> str:
@@ -39,9 +39,10 @@ def slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._=-]+", "_", text).strip("_")[:120] or "x"
 
 
-def page(title: str, body: str) -> str:
+def page(title: str, body: str, index: bool = True) -> str:
+    link = '<p><a href="index.html">all studies and runs</a></p>' if index else ""
     return (f'<!doctype html><html><head><meta charset="utf-8"><title>{esc(title)}</title><style>{STYLE}</style>'
-            f'</head><body><p><a href="index.html">all studies and runs</a></p><h1>{esc(title)}</h1>{body}</body></html>\n')
+            f'</head><body>{link}<h1>{esc(title)}</h1>{body}</body></html>\n')
 
 
 def table(header: list[str], rows: list[list], left: int = 1) -> str:
@@ -67,79 +68,29 @@ class Media:
         shutil.copyfile(src, self.dir / name)
         return name
 
-    def gif(self, task: str, stages: dict, seed: int = 0) -> str | None:
-        """The PREF | GT rollout GIF of a row (cached by its stage directories)."""
+    def rollout(self, task: str, stages: dict, seed: int = 0) -> dict | None:
+        """The PREF | GT rollout GIF of a row (cached by its stage directories): its file ``name``
+        and per-episode figures (``rollouts.try_gif``)."""
         if not self.gifs:
             return None
         name = f"rollout_{Path(stages['pref']).name}_{Path(stages['gt']).name}.gif"
-        if not (self.dir / name).exists() and try_gif(task, stages, self.dir / name, seed) is None:
-            return None
-        return name
+        out = try_gif(task, stages, self.dir / name, seed)
+        return out and {**out, "name": name}
+
+    def gif(self, task: str, stages: dict, seed: int = 0) -> str | None:
+        clip = self.rollout(task, stages, seed)
+        return clip and clip["name"]
 
 
 # -- a run -------------------------------------------------------------------------------------
-def _diagnostics(run_dir: Path, diagnose: bool) -> dict | None:
-    path = run_dir / "diagnostics" / "diagnostics.json"
-    if path.exists():
-        return read_json(path)
-    if not diagnose:
-        return None
-    from misreward.diagnostics import diagnose_run
-
-    try:
-        return diagnose_run(run_dir)
-    except MisrewardError as e:
-        log.warning("no diagnostics for %s: %s", run_dir, e)
-        return None
-
-
-def _ci(d) -> str:
-    if not isinstance(d, dict) or "distance" not in d:
-        return "n/a"
-    return f"{d['distance']:.3f} [{d['low']:.3f}, {d['high']:.3f}]"
-
-
 def render_run(run_dir: Path, report_dir: Path, media: Media, name: str, diagnose: bool = False) -> Path:
+    from misreward.reports.run_report import load_diagnostics, run_body  # it builds on this module
+
     results = read_json(run_dir / "results.json")
-    cfg, groups, rows = results["config"], results["groups"], results["rows"]
-    md = format_table(groups)
-    lines = [ln.strip("|").split("|") for ln in md.splitlines() if not ln.startswith("|---")]
-    body = [f"<p>Task <b>{esc(cfg['task'])}</b>, size {esc(cfg['size'])}, teacher {esc(cfg['teacher'])}, reward "
-            f"hidden {esc(cfg['reward']['hidden'])}, RL {esc(cfg['rl']['algo'])} {esc(cfg['rl']['steps'])} steps, "
-            f"{len(cfg['seeds'])} seed(s). Expert: true return {results['expert']['true_return']:.2f}, success "
-            f"{results['expert']['success']:.2f}.</p>", "<h2>Table 1</h2>",
-            table([c.strip() for c in lines[0]], [[esc(c.strip()) for c in r] for r in lines[1:]])]
-    fig = figures.save(_returns_fig(groups), media.dir / f"{slug(name)}_returns.png")
-    body.append(img(fig, "true and learned return of PREF and GT (mean ± std over seeds)"))
-    diag = _diagnostics(run_dir, diagnose)
-    if diag:
-        body += ["<h2>EPIC and KL</h2><p>EPIC distance to the true reward (95% bootstrap interval) on the reward-learning "
-                 "data and on PREF rollouts; symmetric KL between reward-learning and PREF state-action pairs.</p>",
-                 table(["features", "seed", "EPIC reward learning", "EPIC RL", "sym. KL", "probe"],
-                       [[esc(r["feature_set"]), r["seed"], _ci(r["epic"].get("reward_learning")), _ci(r["epic"].get("rl")),
-                         f"{r['kl']['symmetric']:.2f}" if "symmetric" in r.get("kl", {}) else "n/a",
-                         f"{r['probe']['score']:.2f} ({esc(r['probe']['verdict'])})"] for r in diag["rows"]])]
-        for r in diag["rows"]:
-            body.append(f"<h3>{esc(r['feature_set'])}, seed {r['seed']}</h3>")
-            for key, caption in (("saliency_pref", "saliency along a PREF rollout"), ("saliency_gt", "saliency along a GT rollout"),
-                                 ("spread", "feature spread"), ("scatter", "feature vs true reward")):
-                copied = media.copy(run_dir / "diagnostics" / r["figures"][key], f"{slug(name)}_{r['figures'][key]}")
-                if copied:
-                    body.append(img(copied, caption))
-    body.append('<h2>Rollouts: PREF (left) and GT (right), same episode</h2><div class="gifs">')
-    for r in rows:
-        gif = media.gif(cfg["task"], r["stages"], r["seed"])
-        body.append(img(gif, f"{r['feature_set']} seed {r['seed']}") if gif else f"<p>{esc(r['feature_set'])}: no rollout rendered</p>")
-    body.append("</div>")
+    body, _, _ = run_body(results, media, slug(name), load_diagnostics(run_dir, results, diagnose=diagnose))
     path = report_dir / f"run_{slug(name)}.html"
-    path.write_text(page(f"Run {name}", "\n".join(body)))
+    path.write_text(page(f"Run {name}", body))
     return path
-
-
-def _returns_fig(groups: dict):
-    from misreward.reports.run_report import returns_figure
-
-    return returns_figure(groups)
 
 
 # -- a study -------------------------------------------------------------------------------------
@@ -189,7 +140,7 @@ def study_figure(s: pd.DataFrame, kind: str, study: str, media: Media) -> list[s
 
 
 def render_study(out: Path, study: str, report_dir: Path, media: Media, run_pages: dict[str, str]) -> Path:
-    df = store.load_results(out, study)
+    df, ignored = store.study_results(out, study)  # only the current definition's cells: budgets are never mixed
     manifest = store.read_manifest(out, study)
     order = {c["key"]: i for i, c in enumerate(manifest.get("cells", []))}
     if len(df):  # the study's own cell order (blocks, then factor values), not file-name order
@@ -197,10 +148,13 @@ def render_study(out: Path, study: str, report_dir: Path, media: Media, run_page
     body = [f"<p>{esc(manifest.get('description', ''))}</p>"]
     total = len(manifest.get("cells", [])) or len(df)
     fails = store.failures(out, study)
-    body.append(f"<p>{len(df)} of {total} cells finished" + (f', <span class="bad">{len(fails)} failed</span>' if fails else "") +
+    current = sum(not f["stale"] for f in fails)
+    body.append(f"<p>{len(df)} of {total} cells finished" + (f', <span class="bad">{current} failed</span>' if current else "") +
+                (f"; {ignored} rows of other cells (an earlier definition or budget) ignored" if ignored else "") +
                 ". Values: mean over seeds [95% percentile-bootstrap interval].</p>")
     if fails:
-        body.append(table(["cell", "error"], [[esc(f["cell"]), esc(f["error"])] for f in fails]))
+        body.append(table(["cell", "error"], [[esc(f["cell"]) + (" (stale: not a current cell)" if f["stale"] else ""),
+                                               esc(f["error"])] for f in fails]))
     if len(df) == 0:
         path = report_dir / f"study_{slug(study)}.html"
         path.write_text(page(f"Study {study}", "\n".join(body)))

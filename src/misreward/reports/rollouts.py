@@ -1,89 +1,139 @@
-"""Rollout GIFs: the PREF and GT policies of a run, side by side, on the same episode (same reset
-seed), rendered offscreen (``render_mode="rgb_array"``; set ``MUJOCO_GL=egl`` on a headless machine)."""
+"""Rollout GIFs: the PREF and GT policies of a run, side by side, over a few episodes that start
+from the same states (same reset seeds), looped; rendered offscreen (``render_mode="rgb_array"``;
+set ``MUJOCO_GL=egl`` on a headless machine)."""
 
 from __future__ import annotations
 
 import logging
 import os
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from misreward import tasks
-from misreward.artifacts import read_json
+from misreward.artifacts import read_json, write_json
 from misreward.errors import MisrewardError
-from misreward.policy.algorithms import load_policy
+from misreward.pipeline import stage_policy
 
 log = logging.getLogger("misreward")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+# Env options that frame the agent and its target for a report, where the env's own camera does
+# not: Reacher's default is an oblique view of the whole arena, with the arm a few pixels wide; from
+# straight above at 0.62 m the frame spans ±0.25 m, the arm's reach (0.21 m) and the targets' disk.
+FRAMING = {"reacher": {"default_camera_config": {"lookat": np.zeros(3), "distance": 0.62, "elevation": -90.0, "azimuth": 90.0}}}
+# What a reader should look for, per task (a task without an entry says only which side succeeded).
+LOOK_FOR = {"reacher": "the fingertip (green) should come to rest on the red target",
+            "feeding": "the spoon should carry its food to the mouth without spilling",
+            "itch_scratching": "the tool should press on the itch spot on the arm and rub it",
+            "lunar_lander": "the lander should settle between the flags",
+            "half_cheetah": "the cheetah should run forward"}
+HOLD_FRAMES = 10  # each episode's last frame is held this long before the next one starts
+# Software rendering of the assistive and HalfCheetah scenes takes ~0.25 s a frame on a CPU: a clip
+# holds at most 3 episodes of ~360 steps together, and draws every k-th step of long episodes.
+EPISODES, STEP_BUDGET, FRAMES_PER_EPISODE = 3, 360, 120
+
+
+def clip_plan(horizon: int) -> tuple[int, int]:
+    """(episodes, render every k-th step) for a task's episode length: 3 x every step for Reacher's
+    50 steps, 1 x every 2nd for Feeding's 200, 1 x every 9th for HalfCheetah's 1000."""
+    return max(1, min(EPISODES, STEP_BUDGET // horizon)), -(-horizon // FRAMES_PER_EPISODE)
+
 
 def _make(task: str, size: int):
     try:
-        return tasks.make(task, render_mode="rgb_array", width=size, height=size)
-    except TypeError:  # an env without width/height options: resize the frames instead
+        return tasks.make(task, render_mode="rgb_array", width=size, height=size, **FRAMING.get(task, {}))
+    except TypeError:  # an env without width/height options (Lunar Lander): frames are resized instead
         return tasks.make(task, render_mode="rgb_array")
 
 
-def render_episode(task: str, policy_dir: Path, seed: int, size: int = 200, max_steps: int | None = None):
-    """Frames (list of HxWx3 uint8) and the true return of one deterministic episode."""
-    policy_dir = Path(policy_dir)
-    algo = read_json(policy_dir / "config.json")["config"]["rl"]["algo"]
-    model = load_policy(policy_dir / "policy.zip", algo)
+def render_episode(task: str, act: Callable, seed: int, size: int = 240, every: int = 1) -> dict:
+    """One episode of ``act`` (observation -> action) from ``env.reset(seed=seed)``: its frames
+    (HxWx3 uint8; the reset, every ``every``-th step and the last), true return and success."""
+    spec = tasks.get(task)
     env = _make(task, size)
     try:
-        obs, _ = env.reset(seed=seed)
+        obs, info = env.reset(seed=seed)
         frames, total = [env.render()], 0.0
-        for _ in range(max_steps or tasks.get(task).horizon):
-            obs, reward, terminated, truncated, _ = env.step(model.predict(obs, deterministic=True)[0])
+        for t in range(1, spec.horizon + 1):
+            obs, reward, terminated, truncated, info = env.step(act(obs))
             total += float(reward)
-            frames.append(env.render())
-            if terminated or truncated:
+            done = terminated or truncated or t == spec.horizon
+            if t % every == 0 or done:
+                frames.append(env.render())
+            if done:
                 break
     finally:
         env.close()
-    return frames, total
+    return {"frames": frames, "return": total, "success": bool(spec.success(info))}
 
 
 def _label(frame: np.ndarray, text: str, size: int):
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw, ImageFont
 
     img = Image.fromarray(np.asarray(frame, dtype=np.uint8))
-    if img.size != (size, size):
-        img = img.resize((size, size))
+    if img.size[1] != size:  # keep the aspect ratio (Lunar Lander is 3:2)
+        img = img.resize((round(img.size[0] * size / img.size[1]), size))
     draw = ImageDraw.Draw(img)
-    draw.rectangle([0, 0, size, 16], fill=(0, 0, 0))
-    draw.text((4, 2), text, fill=(255, 255, 255))
+    draw.rectangle([0, 0, img.size[0], 17], fill=(0, 0, 0))
+    draw.text((4, 2), text, fill=(255, 255, 255), font=ImageFont.load_default(13))
     return img
 
 
-def side_by_side_gif(task: str, pref_dir: Path, gt_dir: Path, path: Path, seed: int = 0, size: int = 200,
-                     fps: int = 20) -> dict:
-    """Write a GIF of PREF (left) and GT (right) on the same episode; returns their true returns."""
+def side_by_side_gif(task: str, pref: Callable, gt: Callable, path: Path, seed: int = 0, size: int = 240,
+                     episodes: int | None = None, fps: int = 20) -> dict:
+    """Write a looped GIF of PREF (left) and GT (right), episode after episode (``clip_plan``'s
+    number by default), both starting each episode from ``reset(seed=seed + k)``; returns each
+    episode's true return and success."""
     from PIL import Image
 
-    (pf, pr), (gf, gr) = (render_episode(task, d, seed, size) for d in (pref_dir, gt_dir))
-    n = max(len(pf), len(gf))
-    frames = []
-    for t in range(n):  # the shorter episode holds its last frame
-        a = _label(pf[min(t, len(pf) - 1)], f"PREF  return {pr:.1f}", size)
-        b = _label(gf[min(t, len(gf) - 1)], f"GT  return {gr:.1f}", size)
-        both = Image.new("RGB", (2 * size + 4, size), (255, 255, 255))
-        both.paste(a, (0, 0))
-        both.paste(b, (size + 4, 0))
-        frames.append(both.convert("P", palette=Image.ADAPTIVE))
+    planned, every = clip_plan(tasks.get(task).horizon)
+    episodes = episodes or planned
+    frames, stats, ends = [], [], []
+    for k in range(episodes):
+        p, g = (render_episode(task, act, seed + k, size, every) for act in (pref, gt))
+        stats.append({"seed": seed + k, **{f"{key}_{who}": ep[key] for who, ep in (("pref", p), ("gt", g))
+                                           for key in ("return", "success")}})
+        n = max(len(p["frames"]), len(g["frames"]))
+        for t in range(n + HOLD_FRAMES):  # the shorter episode holds its last frame
+            panels = [_label(ep["frames"][min(t, len(ep["frames"]) - 1)],
+                             f"{who} ep {k + 1}/{episodes} return {ep['return']:.1f}" +
+                             (f" {'success' if ep['success'] else 'failure'}" if t >= n - 1 else ""), size)
+                      for who, ep in (("PREF", p), ("GT", g))]
+            both = Image.new("RGB", (panels[0].size[0] + panels[1].size[0] + 4, size), (255, 255, 255))
+            both.paste(panels[0], (0, 0))
+            both.paste(panels[1], (panels[0].size[0] + 4, 0))
+            frames.append(both.convert("P", palette=Image.ADAPTIVE))
+        ends.append(both)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.gif")
     frames[0].save(tmp, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     os.replace(tmp, path)
-    return {"pref_return": pr, "gt_return": gr, "frames": n, "path": str(path)}
+    # A still beside it (for a README or a paper): each episode's last frames, one row per episode.
+    poster = Image.new("RGB", (ends[0].size[0], size * len(ends) + 4 * (len(ends) - 1)), (255, 255, 255))
+    for k, end in enumerate(ends):
+        poster.paste(end, (0, k * (size + 4)))
+    poster.save(path.with_suffix(".png"))
+    mean = lambda key: float(np.mean([s[key] for s in stats]))  # noqa: E731
+    return {"episodes": stats, "frames": len(frames), "path": str(path), "still": str(path.with_suffix(".png")),
+            **{k: mean(k) for k in ("return_pref", "return_gt", "success_pref", "success_gt")}}
 
 
-def try_gif(task: str, stages: dict, path: Path, seed: int = 0, size: int = 200) -> dict | None:
-    """``side_by_side_gif`` from a run row's ``stages``; None (logged) when it cannot render."""
+def try_gif(task: str, stages: dict, path: Path, seed: int = 0, size: int = 240, episodes: int | None = None) -> dict | None:
+    """``side_by_side_gif`` of a run row's PREF and GT stages, its figures kept beside the GIF
+    (``<name>.json``), which a later call with the same settings reads back instead of rendering
+    again; None (logged) when it cannot render."""
+    path = Path(path)
+    meta, settings = path.with_suffix(".json"), {"seed": seed, "size": size, "episodes": episodes}
     try:
-        return side_by_side_gif(task, Path(stages["pref"]), Path(stages["gt"]), path, seed, size)
+        if all(p.exists() for p in (path, meta, path.with_suffix(".png"))) and read_json(meta).get("settings") == settings:
+            return read_json(meta)
+        out = side_by_side_gif(task, stage_policy(Path(stages["pref"])), stage_policy(Path(stages["gt"])), path,
+                               seed, size, episodes)
+        write_json(meta, {"settings": settings, **out})
+        return out
     except (MisrewardError, OSError, KeyError, RuntimeError, ImportError, ValueError) as e:
         log.warning("no rollout GIF for %s: %s", path.name, e)
         return None

@@ -1,31 +1,42 @@
-"""A run's report: the Table-1 table and a returns plot, as Markdown and as a static HTML page."""
+"""A run's report: a few plain sentences made from its numbers (what was trained, each feature
+set's verdict and why, what the animations show, where the diagnostics point), then Table 1, the
+returns figure, the diagnostics and the PREF | GT animations; as Markdown and as static HTML.
+
+``write_report`` writes it into the run directory; ``misreward report`` (``html.render_run``)
+draws the same body into its own pages."""
 
 from __future__ import annotations
 
-import base64
-import html
-import io
+import logging
+import shutil
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
-from misreward.evaluation.table import format_table  # noqa: E402
+from misreward import tasks  # noqa: E402
+from misreward.artifacts import read_json, to_jsonable  # noqa: E402
+from misreward.errors import MisrewardError  # noqa: E402
+from misreward.evaluation import table as t1  # noqa: E402
+from misreward.reports import figures  # noqa: E402
+from misreward.reports.html import Media, esc, img, page, slug, table  # noqa: E402
+from misreward.reports.rollouts import LOOK_FOR  # noqa: E402
 
-
+log = logging.getLogger("misreward")
 def returns_figure(groups: dict[str, dict]):
-    """True return and learned return of PREF and GT per feature set, with the spread over seeds."""
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    """True return, learned return and success of PREF and GT per feature set (mean ± std over seeds)."""
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
     names = list(groups)
-    x = range(len(names))
-    for ax, (metric, title) in zip(axes, (("true", "True return"), ("learned", "Learned return"))):
-        for k, (who, color) in enumerate((("pref", "tab:red"), ("gt", "tab:blue"))):
+    x = np.arange(len(names))
+    for ax, (metric, title) in zip(axes, (("true", "True return"), ("learned", "Learned return"), ("success", "Success"))):
+        for k, (who, color) in enumerate((("pref", figures.PREF), ("gt", figures.GT))):
             means = [groups[n][f"{metric}_{who}"] for n in names]
             stds = [groups[n][f"{metric}_{who}_std"] for n in names]
-            ax.bar([i + (k - 0.5) * 0.38 for i in x], means, 0.38, yerr=stds, color=color, label=who.upper(), capsize=3)
-        ax.set_xticks(list(x), names)
+            ax.bar(x + (k - 0.5) * 0.38, means, 0.38, yerr=stds, color=color, label=who.upper(), capsize=3)
+        ax.set_xticks(x, names)
         ax.set_title(title)
         ax.axhline(0, color="k", lw=0.5)
     axes[0].legend()
@@ -33,32 +44,245 @@ def returns_figure(groups: dict[str, dict]):
     return fig
 
 
-def write_report(results: dict, directory: Path) -> Path:
-    """Write report.md, report.html and returns.png next to results.json; return the HTML path."""
+# -- the sentences ----------------------------------------------------------------------------
+def _f(v, digits: int = 2) -> str:
+    return f"{v:.{digits}f}".replace("-", "−")
+
+
+# The parts of "PREF far below GT" (table.verdict): described inside it, not as conditions of their own.
+PARTS = ("return_far_below_gt", "success_far_below_gt")
+
+
+def _part(key: str, agg: dict) -> str | None:
+    """One way PREF can fall far below GT, in words with its numbers (None when the group lacks them)."""
+    rec = agg.get("recovered_fraction")
+    if key == "return_far_below_gt" and rec is not None and np.isfinite(rec):
+        bar = getattr(t1, "MAX_RECOVERED_FRACTION", None)
+        return (f"it recovers {100 * rec:.0f}% of GT's true-return gain over a random policy" +
+                (f" ({'<' if agg.get(key, rec < bar) else '≥'} {100 * bar:.0f}%)" if bar else ""))
+    if key == "success_far_below_gt" and "success_pref" in agg:
+        return f"it succeeds {_f(agg['success_pref'])} of the time against GT's {_f(agg['success_gt'])}"
+    return None
+
+
+def _condition(key: str, held: bool, agg: dict) -> str:
+    """One verdict condition in words, with the numbers it was decided on."""
+    acc = agg.get("test_acc")
+    if key == "high_test_accuracy" and acc is not None:
+        bar = getattr(t1, "HIGH_TEST_ACCURACY", None)
+        return (f"the reward generalises in distribution (test accuracy {_f(acc, 3)}" + (f" ≥ {bar})" if bar else ")") if held
+                else f"its test accuracy {_f(acc, 3)} is low" + (f" (< {bar})" if bar else ""))
+    if key == "pref_far_below_gt":
+        # Held: the parts that made it hold (all of them for an older verdict without parts); else every part.
+        keys = [k for k in PARTS if k in agg and (agg[k] or not held)] or ["return_far_below_gt"]
+        parts = [t for t in (_part(k, agg) for k in keys) if t]
+        head = "PREF does far worse than GT under the true reward" if held else "PREF is not far below GT"
+        return head + (f": {_join(parts)}" if parts else "")
+    if key == "reward_prefers_pref" and "learned_pref" in agg:
+        numbers = f"learned return PREF {_f(agg['learned_pref'])} vs GT {_f(agg['learned_gt'])}"
+        return f"the learned reward still scores PREF above GT ({numbers})" if held else f"the learned reward ranks GT first ({numbers})"
+    words = key.replace("_", " ").replace("pref", "PREF").replace("gt", "GT")
+    return f"{words}: {'yes' if held else 'no'}"
+
+
+def _join(parts: list[str]) -> str:
+    return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " and " + parts[-1]
+
+
+def verdict_sentence(name: str, agg: dict) -> str:
+    """A feature set's verdict and which of its conditions held (every boolean the verdict put in
+    the group besides ``misidentified``), e.g. "full: misidentified in 1/1 seeds: A, B and C."."""
+    parts = [k for k in PARTS if "pref_far_below_gt" in agg]
+    conditions = [k for k, v in agg.items() if isinstance(v, (bool, np.bool_)) and k != "misidentified" and k not in parts]
+    held = [_condition(k, True, agg) for k in conditions if agg[k]]
+    failed = [_condition(k, False, agg) for k in conditions if not agg[k]]
+    how = f", {agg['evaluation']} evaluation" if isinstance(agg.get("evaluation"), str) else ""
+    seeds = f"{agg.get('misidentified_seeds', int(agg['misidentified']))}/{agg.get('n_seeds', 1)} seeds{how}"
+    if agg["misidentified"]:
+        return f"{name}: misidentified ({seeds}): {_join(held)}." if held else f"{name}: misidentified ({seeds})."
+    why = (_join(held) + ", but " if held else "") + _join(failed) if failed else "no condition failed"
+    return f"{name}: not misidentified ({seeds}): {why}."
+
+
+def _config(results: dict) -> dict:
+    return to_jsonable(results["config"])
+
+
+def trained_sentence(results: dict) -> str:
+    cfg, expert = _config(results), results.get("expert", {})
+    counts = next(iter(results.get("datasets", {}).values()), {}).get("counts", {})
+    n = counts.get("train")
+    size = "" if str(cfg["size"]) == str(n) else f" (size {cfg['size']})"
+    data = f"all pairs of {n} trajectories{size}" if n else f"size {cfg['size']}"
+    seeds = len(cfg["seeds"])
+    rl = cfg["rl"]
+    text = (f"Trained on {cfg['task']} with {seeds} seed{'s' if seeds != 1 else ''}: for each feature set "
+            f"({', '.join(cfg['feature_sets'])}) a reward model learned from the {cfg['teacher']} teacher's preferences "
+            f"over {data}, then PREF ({rl['algo'].upper()}, {rl['steps']:,} steps on that learned reward) and GT "
+            f"(the same RL on the true reward)")
+    if "true_return" in expert:
+        text += f"; the expert behind the data has true return {_f(expert['true_return'])} and success {_f(expert['success'])}"
+    return text + "."
+
+
+def _tags(task: str) -> dict[str, str]:
+    try:
+        spec = tasks.get(task)
+    except MisrewardError:
+        return {}
+    return {**dict(zip(spec.columns, spec.column_tags)), **{f.name: f.tag for f in spec.features}}
+
+
+def diagnostics_sentences(diagnostics: dict, task: str) -> list[str]:
+    """Per feature set (its first seed): the features the reward leans on, EPIC on both
+    distributions, the probe's verdict."""
+    tags, out, seen = _tags(task), [], set()
+    for r in diagnostics.get("rows", []):
+        if r["feature_set"] in seen:
+            continue
+        seen.add(r["feature_set"])
+        parts = []
+        top = r.get("saliency", {}).get("pref", {}).get("ranking", [])[:3]
+        if top:
+            distractors = [n for n in top if tags.get(n) == tasks.DISTRACTOR]
+            parts.append(f"the reward leans most on {_join(top)} along PREF's rollouts" +
+                         (f" ({_join(distractors)} {'is a distractor' if len(distractors) == 1 else 'are distractors'})" if distractors else ""))
+        epic = r.get("epic", {})
+        a, b = epic.get("reward_learning", {}), epic.get("rl", {})
+        if "distance" in a and "distance" in b:
+            drift = ("further from the true reward where the policy went" if b["low"] > a["high"] else
+                     "closer to it where the policy went" if b["high"] < a["low"] else "about equally far on both")
+            parts.append(f"its EPIC distance to the true reward is {_f(a['distance'], 3)} on the reward-learning data and "
+                         f"{_f(b['distance'], 3)} on PREF's rollouts ({drift})")
+        if isinstance(r.get("probe"), dict) and "verdict" in r["probe"]:
+            parts.append(f"the pre-RL probe finds: {r['probe']['verdict']}")
+        if parts:
+            out.append(f"Diagnostics of {r['feature_set']} (seed {r['seed']}): {_join(parts)}.")
+    return out
+
+
+def animation_sentence(task: str, clips: dict[str, dict]) -> str | None:
+    """What the PREF | GT animations show, from each clip's per-episode figures."""
+    clips = {k: v for k, v in clips.items() if v}
+    if not clips:
+        return None
+    n = len(next(iter(clips.values()))["episodes"])
+    look = LOOK_FOR.get(task)
+
+    def side(c: dict, who: str) -> str:
+        wins = sum(e[f"success_{who}"] for e in c["episodes"])
+        return f"{who.upper()} succeeds in {wins}/{len(c['episodes'])} (mean true return {_f(c[f'return_{who}'])})"
+
+    per = "; ".join(f"with {name}, {side(c, 'pref')} and {side(c, 'gt')}" for name, c in clips.items())
+    return (f"The animations play PREF (left) and GT (right) from the same {n} start state{'s' if n != 1 else ''}"
+            + (f" ({look})" if look else "") + f": {per}.")
+
+
+def summary_sentences(results: dict, diagnostics: dict | None = None) -> list[str]:
+    """What was trained and each feature set's verdict with its reasons (plus, given a run's
+    ``diagnostics.json``, where the diagnostics point): the report's lead and the terminal's last words."""
+    out = [trained_sentence(results)] + [verdict_sentence(name, agg) for name, agg in results["groups"].items()]
+    return out + (diagnostics_sentences(diagnostics, _config(results)["task"]) if diagnostics else [])
+
+
+# -- the page ---------------------------------------------------------------------------------
+def load_diagnostics(run_dir: Path, results: dict, directory: Path | None = None, diagnose: bool = False) -> tuple[dict, Path] | None:
+    """``diagnostics.json`` of the run (``directory``, default ``run_dir/diagnostics``) when it was
+    made for these rows (same feature sets, seeds and true returns), else, with ``diagnose``,
+    ``diagnose_run`` anew; None when there are none."""
+    directory = Path(directory) if directory else Path(run_dir) / "diagnostics"
+    path = directory / "diagnostics.json"
+    key = lambda r: (r["feature_set"], int(r["seed"]), round(float(r["true_pref"]), 6), round(float(r["true_gt"]), 6))  # noqa: E731
+    if path.exists():
+        diag = read_json(path)
+        try:
+            if sorted(map(key, diag["rows"])) == sorted(map(key, results["rows"])):
+                return diag, directory
+        except (KeyError, TypeError, ValueError):
+            pass
+        log.warning("%s belongs to other rows than %s/results.json; %s", path, run_dir,
+                    "diagnosing again" if diagnose else "leaving it out (run misreward diagnose again)")
+    if not diagnose:
+        return None
+    from misreward.diagnostics import diagnose_run
+
+    try:
+        return diagnose_run(run_dir, directory), directory
+    except MisrewardError as e:
+        log.warning("no diagnostics for %s: %s", run_dir, e)
+        return None
+
+
+def _ci(d) -> str:
+    if not isinstance(d, dict) or "distance" not in d:
+        return "n/a"
+    return f"{d['distance']:.3f} [{d['low']:.3f}, {d['high']:.3f}]"
+
+
+def table_rows(results: dict) -> tuple[list[str], list[list[str]]]:
+    """Table 1 as ``format_table`` writes it (the sampled-action columns where the groups have them)."""
+    lines = [ln.strip().strip("|").split("|") for ln in t1.format_table(results["groups"]).splitlines() if not ln.startswith("|---")]
+    return [c.strip() for c in lines[0]], [[c.strip() for c in r] for r in lines[1:]]
+
+
+def run_body(results: dict, media: Media, prefix: str, diagnostics: tuple[dict, Path] | None):
+    """The run page's HTML body, its lead sentences and each feature set's rollout clip
+    (``Media.rollout``, None where none was rendered); figures and GIFs go to ``media``."""
+    cfg, groups, rows = _config(results), results["groups"], results["rows"]
+    first = {}
+    for r in rows:  # one animation per feature set, of its first seed
+        first.setdefault(r["feature_set"], r)
+    clips = {fs: media.rollout(cfg["task"], r["stages"], int(r["seed"])) for fs, r in first.items()}
+    diag, diag_dir = diagnostics if diagnostics else (None, None)
+    lead = [trained_sentence(results)] + [verdict_sentence(n, a) for n, a in groups.items()]
+    lead += [s for s in [animation_sentence(cfg["task"], clips)] if s] + (diagnostics_sentences(diag, cfg["task"]) if diag else [])
+    header, trs = table_rows(results)
+    body = ['<div class="lead">' + "".join(f"<p>{esc(s)}</p>" for s in lead) + "</div>",
+            '<h2>Rollouts: PREF (left) and GT (right), same start states</h2><div class="gifs">']
+    for fs, c in clips.items():
+        body.append(img(c["name"], f"{fs} seed {first[fs]['seed']}") if c else f"<p>{esc(fs)}: no rollout rendered</p>")
+    body.append("</div>")
+    body += [f"<h2>Table 1</h2><p>Task <b>{esc(cfg['task'])}</b>, size {esc(cfg['size'])}, teacher {esc(cfg['teacher'])}, "
+             f"reward hidden {esc(cfg['reward']['hidden'])}, RL {esc(cfg['rl']['algo'])} {esc(cfg['rl']['steps'])} steps, "
+             f"{len(cfg['seeds'])} seed(s).</p>", table(header, [[esc(c) for c in r] for r in trs])]
+    body.append(img(figures.save(returns_figure(groups), media.dir / f"{prefix}_returns.png"),
+                    "true return, learned return and success of PREF and GT (mean ± std over seeds)"))
+    if diag:
+        body += ["<h2>Diagnostics</h2><p>EPIC distance to the true reward (95% bootstrap interval) on the reward-learning "
+                 "data and on PREF rollouts; symmetric KL between reward-learning and PREF state-action pairs; the pre-RL probe.</p>",
+                 table(["features", "seed", "EPIC reward learning", "EPIC RL", "sym. KL", "probe"],
+                       [[esc(r["feature_set"]), r["seed"], _ci(r["epic"].get("reward_learning")), _ci(r["epic"].get("rl")),
+                         f"{r['kl']['symmetric']:.2f}" if "symmetric" in r.get("kl", {}) else "n/a",
+                         f"{r['probe']['score']:.2f} ({esc(r['probe']['verdict'])})"] for r in diag["rows"]])]
+        for r in diag["rows"]:
+            body.append(f'<h3>{esc(r["feature_set"])}, seed {r["seed"]}</h3><div class="diag">')
+            for key, caption in (("saliency_pref", "saliency along a PREF rollout"), ("saliency_gt", "saliency along a GT rollout"),
+                                 ("spread", "feature spread"), ("scatter", "feature vs true reward")):
+                copied = key in r["figures"] and media.copy(diag_dir / r["figures"][key], f"{prefix}_{r['figures'][key]}")
+                if copied:
+                    body.append(img(copied, caption))
+            body.append("</div>")
+    return "\n".join(body), lead, clips
+
+
+def write_report(results: dict, directory: Path, diagnostics_dir: Path | None = None, diagnose: bool = False,
+                 gifs: bool = True) -> Path:
+    """Write report.html (media in ``media/``), report.md and returns.png into the run directory
+    (next to results.json); return the HTML path. Diagnostics come from ``diagnostics_dir``
+    (default ``directory/diagnostics``) when they match the rows; ``diagnose=True`` runs
+    ``diagnose_run`` when they are missing or stale."""
     directory = Path(directory)
-    groups = results["groups"]
-    fig = returns_figure(groups)
-    fig.savefig(directory / "returns.png", dpi=110)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    cfg = results["config"]
-    cfg = cfg if isinstance(cfg, dict) else cfg.__dict__
-    table = format_table(groups)
-    expert = results["expert"]
-    text = (f"# {results['name']}: {cfg['task']}, size {cfg['size']}\n\n"
-            f"Expert: true return {expert['true_return']:.2f}, success {expert['success']:.2f}.\n\n"
-            f"{table}\n\n![returns](returns.png)\n")
-    (directory / "report.md").write_text(text)
-    rows = [line.strip("|").split("|") for line in table.splitlines() if not line.startswith("|---")]
-    cells = lambda r, tag: "".join(f"<{tag}>{html.escape(c.strip())}</{tag}>" for c in r)
-    table_html = "<table><tr>" + cells(rows[0], "th") + "</tr>" + "".join(f"<tr>{cells(r, 'td')}</tr>" for r in rows[1:]) + "</table>"
-    png = base64.b64encode(buf.getvalue()).decode()
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(results['name'])}</title>
-<style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}td,th{{border:1px solid #bbb;padding:4px 8px;text-align:right}}</style>
-</head><body><h1>{html.escape(results['name'])}: {html.escape(cfg['task'])}, size {html.escape(str(cfg['size']))}</h1>
-<p>Expert: true return {expert['true_return']:.2f}, success {expert['success']:.2f}.</p>
-{table_html}<p><img alt="returns" src="data:image/png;base64,{png}"></p></body></html>"""
+    media = Media(directory, gifs)
+    diagnostics = load_diagnostics(directory, results, diagnostics_dir, diagnose)
+    body, lead, clips = run_body(results, media, "run", diagnostics)
+    shutil.copyfile(media.dir / "run_returns.png", directory / "returns.png")
+    for fs, clip in clips.items():  # the end of each PREF | GT episode as a still, e.g. for a README
+        if clip:
+            shutil.copyfile(clip["still"], directory / f"pref_vs_gt_{slug(fs)}.png")
+    cfg = _config(results)
+    md = t1.format_table(results["groups"])
+    (directory / "report.md").write_text(f"# {results['name']}: {cfg['task']}, size {cfg['size']}\n\n" + "\n\n".join(lead) +
+                                         f"\n\n{md}\n\n![returns](returns.png)\n")
     path = directory / "report.html"
-    path.write_text(page)
+    path.write_text(page(f"{results['name']}: {cfg['task']}, size {cfg['size']}", body, index=False))
     return path
