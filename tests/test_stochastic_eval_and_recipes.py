@@ -92,3 +92,15 @@ def test_paper_sac_recipe_trains_with_sb3(tmp_path):
     model, info = train_policy("reacher", RLConfig("sac", 1100, rl.n_envs, rl.kwargs), 0, tmp_path)
     assert model.batch_size == 4096 and model.replay_buffer.handle_timeout_termination is False
     assert model.policy.actor.latent_pi[0].out_features == 100
+
+
+def test_parallel_branches_give_the_same_rows(tiny, tmp_path):
+    """workers=2 trains GT and PREF in two processes; the stages, hence the numbers, are the same."""
+    root, results = tiny
+    again = pipeline.run(pipeline.preset("quick", **TINY), tmp_path, "tiny", workers=2)
+    keys = ["test_acc", "true_pref", "true_gt", "learned_pref", "true_pref_stoch", "success_gt_stoch"]
+    assert [again["rows"][0][k] for k in keys] == [results["rows"][0][k] for k in keys]
+    assert {p.name for p in (tmp_path / "stages" / "policies").iterdir()} == \
+        {p.name for p in (root / "stages" / "policies").iterdir()}
+    with pytest.raises(MisrewardError, match="workers must be an integer >= 1"):
+        pipeline.run(pipeline.preset("quick", **TINY), tmp_path, "tiny", workers=0)
