@@ -22,7 +22,8 @@ CONFIG_COLUMNS = ["study", "cell", "block", "group", "seed", "task", "feature_se
                   "reward_lr", "reward_weight_decay", "algo", "rl_steps", "expert_steps", "n_val", "n_test",
                   "eval_episodes", "factors"]
 METRIC_COLUMNS = ["train_acc", "val_acc", "test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt",
-                  "success_pref", "success_gt", "random_return", "mislabel_rate", "recovered_fraction", "misidentified",
+                  "success_pref", "success_gt", "learned_pref_stoch", "learned_gt_stoch", "true_pref_stoch", "true_gt_stoch",
+                  "success_pref_stoch", "success_gt_stoch", "random_return", "mislabel_rate", "recovered_fraction", "misidentified",
                   "epic_rewl", "epic_rewl_low", "epic_rewl_high", "epic_rl", "epic_rl_low", "epic_rl_high",
                   "kl", "kl_accuracy", "probe_score", "seconds"]
 
@@ -51,8 +52,8 @@ def write_row(out, study: str, key: str, row: dict) -> Path:
     os.close(fd)
     try:
         pd.DataFrame([row]).to_parquet(tmp, index=False)
-        os.replace(tmp, path)
         set_modes(Path(tmp))
+        os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
@@ -65,9 +66,9 @@ def write_failure(out, study: str, key: str, error: str, attempts: int) -> None:
 
 
 def failures(out, study: str | None = None) -> list[dict]:
-    pattern = f"{study}/*.failed.json" if study else "*/*.failed.json"
     """Failure records; each has ``stale`` True when its cell is not one of its study's current
     cells (``current_keys``): a failure of an earlier definition or budget, not of this one."""
+    pattern = f"{study}/*.failed.json" if study else "*/*.failed.json"
     records, keys = [], {}
     for p in sorted(results_dir(out).glob(pattern)):
         name = p.parent.name
@@ -86,7 +87,6 @@ def read_manifest(out, study: str) -> dict:
     return read_json(path) if path.exists() else {}
 
 
-def studies(out) -> list[str]:
 def current_keys(out, study: str) -> set[str] | None:
     """The cell keys of ``study`` as its last run defined them (its manifest); None without one."""
     cells = read_manifest(out, study).get("cells")
@@ -103,6 +103,7 @@ def study_results(out, study: str) -> tuple[pd.DataFrame, int]:
     return df[own].reset_index(drop=True), int((~own).sum())
 
 
+def studies(out) -> list[str]:
     d = results_dir(out)
     return sorted(p.name for p in d.iterdir() if p.is_dir() and (any(p.glob("*.parquet")) or (p / MANIFEST).exists())) if d.exists() else []
 
