@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from misreward.errors import MisrewardError
+from misreward.errors import MisrewardError, check
 from misreward.reward.arrays import eval_on_arrays, load_array, read_feature_names, train_on_arrays
 from misreward.reward.train import SAMPLERS, RewardConfig
 from misreward.validation import check_fields, check_value
@@ -43,6 +43,7 @@ def reward_config(args) -> RewardConfig:
                           args.max_epochs, args.patience, not args.no_normalize, args.sampler, args.folds,
                           not args.no_output_bias)
     check_fields(config, "reward")
+    check(config.folds == 0 or config.folds >= 2, f"--folds must be 0 (early stopping on the validation set) or >= 2; got {config.folds}")
     return config
 
 
