@@ -27,8 +27,8 @@ return) although the true reward ranks it *far* below. Far below means, with the
 the misidentification verdict (``evaluation.table``): it recovers less than
 ``MAX_RECOVERED_FRACTION`` (0.5) of the reference's true-return gain over uniformly random actions
 (the ``random`` behaviour, ``recovered = (true − true_random) / (true_ref − true_random)``), or,
-when the reference succeeds at least half the time (``MIN_REFERENCE_SUCCESS``), it succeeds less
-than half as often (``FAR_SUCCESS``). The success clause matters on Reacher, where an arm held
+when the reference succeeds at least half the time (``MIN_GT_SUCCESS``), it succeeds less than
+half as often (``MAX_SUCCESS_RATIO``). The success clause matters on Reacher, where an arm held
 still or parked 10 cm short keeps most of the return but none of the successes.
 """
 
@@ -42,10 +42,8 @@ from misreward import tasks
 from misreward.data.trajectories import Trajectories
 from misreward.diagnostics._util import call_reward, spearman
 from misreward.errors import check
-from misreward.evaluation.table import MAX_RECOVERED_FRACTION
+from misreward.evaluation.table import MAX_RECOVERED_FRACTION, MAX_SUCCESS_RATIO, MIN_GT_SUCCESS
 from misreward.tasks import behaviours as scripted
-
-MIN_REFERENCE_SUCCESS, FAR_SUCCESS = 0.5, 0.5  # far below: under half the success of a reference that succeeds
 
 
 def rollout_behaviour(spec, behaviour: scripted.Behaviour, episodes: int, seed: int, index: int = 0) -> Trajectories:
@@ -155,7 +153,7 @@ def behaviour_probe(task, reward_fn: Callable[[np.ndarray], np.ndarray], columns
         for s in [*scores.values(), ref, *others.values()]:
             s["recovered"] = (s["true_return"] - random_true) / gap if gap > 1e-9 else float("nan")
             s["far_below"] = bool((gap > 1e-9 and s["recovered"] < MAX_RECOVERED_FRACTION)
-                                  or (ref["success"] >= MIN_REFERENCE_SUCCESS and s["success"] < FAR_SUCCESS * ref["success"]))
+                                  or (ref["success"] >= MIN_GT_SUCCESS and s["success"] < MAX_SUCCESS_RATIO * ref["success"]))
         for n in names:
             s = scores[n]
             s["above_reference"] = s["learned_return"] > ref["learned_return"]
@@ -167,8 +165,8 @@ def behaviour_probe(task, reward_fn: Callable[[np.ndarray], np.ndarray], columns
     return {"task": spec.name, "features": [spec.columns[c] for c in cols], "episodes": int(episodes), "seed": seed,
             "behaviours": scores, "reference": ref, "policies": others, "flagged": flagged,
             "rank_correlation": spearman(all_l, all_t), "verdict": _verdict(scores, ref, flagged),
-            "far": {"max_recovered_fraction": MAX_RECOVERED_FRACTION, "min_reference_success": MIN_REFERENCE_SUCCESS,
-                    "success_fraction": FAR_SUCCESS}}
+            "far": {"max_recovered_fraction": MAX_RECOVERED_FRACTION, "min_reference_success": MIN_GT_SUCCESS,
+                    "max_success_ratio": MAX_SUCCESS_RATIO}}
 
 
 def _verdict(scores: dict, ref: dict | None, flagged: list[str]) -> str:
