@@ -100,6 +100,12 @@ PRESETS = {
     # reaches 0.81-0.84 in all three seeds of docs/results.md; the expert is the GT policy, so three
     # RL runs in all, 12.4 min on 2 cores.
     "quick": PipelineConfig(size="M", expert=RLConfig("sac", 80_000), rl=RLConfig("sac", 80_000), eval_episodes=50),
+    # The README's demo: the quick budget with the paper's per-pair reward training, where the
+    # distractor reward pays for holding the arm still (PREF success 0.10 vs GT 0.86), next to the
+    # causal features; docs/results.md has its 3 seeds and why removing distractors is not enough.
+    "demo": PipelineConfig(size="M", expert=RLConfig("sac", 80_000),
+                           rl=RLConfig("sac", 80_000), eval_episodes=50,
+                           reward=RewardConfig(**recipes.REWARD_RECIPES["paper"])),
     # The paper's setting (Reacher): size L, SAC, 1M RL steps, 3 seeds. Each policy takes ~45 min
     # on a core here, so it trains in resumable pieces of 250k steps (replay buffer carried on).
     "paper": PipelineConfig(size="L", seeds=(0, 1, 2), expert=RLConfig("sac", 1_000_000, chunk_steps=250_000),

@@ -11,7 +11,7 @@ from misreward import pipeline, recipes
 from misreward.errors import MisrewardError
 from misreward.evaluation.table import format_table
 from misreward.policy.algorithms import RLConfig
-from misreward.reports.run_report import write_report
+from misreward.reports.run_report import load_diagnostics, summary_sentences, write_report
 from misreward.reward.commands import parse_hidden
 
 
@@ -52,10 +52,15 @@ def config_from_args(args) -> pipeline.PipelineConfig:
     return replace(cfg, reward=reward)
 
 
-def run_and_report(cfg: pipeline.PipelineConfig, out: Path, name: str, workers: int = 1) -> dict:
+def run_and_report(cfg: pipeline.PipelineConfig, out: Path, name: str, workers: int = 1, diagnose: bool = False) -> dict:
+    """The pipeline, its report (with ``diagnose``, the diagnostics in it) and the table and a few
+    sentences of what it found on the terminal."""
     results = pipeline.run(cfg, out, name, workers=workers)
-    html = write_report(results, Path(out) / "runs" / name)
+    run_dir = Path(out) / "runs" / name
+    html = write_report(results, run_dir, diagnose=diagnose)
+    found = load_diagnostics(run_dir, results)
     print(format_table(results["groups"]))
+    print("\n" + "\n".join(summary_sentences(results, found[0] if found else None)))
     print(f"\nreport: {html}")
     return results
 
@@ -74,7 +79,8 @@ def _run(args) -> None:
         print_plan(f"run {args.name or args.preset}: {cfg.task}, features {','.join(cfg.feature_sets)}, "
                    f"seeds {','.join(map(str, cfg.seeds))}", Path(args.out) / "stages", [cfg], workers=1)
         return
-    run_and_report(cfg, args.out, args.name or args.preset, workers=args.workers or os.cpu_count() or 1)
+    run_and_report(cfg, args.out, args.name or args.preset, workers=args.workers or os.cpu_count() or 1,
+                   diagnose=args.command == "demo")
 
 
 def add_run_options(p, preset: str) -> None:
@@ -176,6 +182,7 @@ def add_study_command(sub) -> None:
 
 
 def add_commands(sub) -> None:
-    add_run_options(sub.add_parser("demo", help="the Reacher study at a small budget (~12 min on 2 cores), with a report"), "quick")
+    add_run_options(sub.add_parser("demo", help="Reacher's misidentification at a small budget (~15 min on 2 cores): "
+                                                "the distractor reward vs the causal state, diagnosed, with a report"), "demo")
     add_run_options(sub.add_parser("run", help="the Table-1 pipeline (PREF vs GT) for a task, with presets"), "paper")
     add_study_command(sub)
