@@ -155,7 +155,9 @@ def diagnostics_sentences(diagnostics: dict, task: str) -> list[str]:
             parts.append(f"its EPIC distance to the true reward is {_f(a['distance'], 3)} on the reward-learning data and "
                          f"{_f(b['distance'], 3)} on PREF's rollouts ({drift})")
         if isinstance(r.get("probe"), dict) and "verdict" in r["probe"]:
-            parts.append(f"the pre-RL probe finds: {r['probe']['verdict']}")
+            parts.append(f"the pre-RL feature probe finds: {r['probe']['verdict']}")
+        if isinstance(r.get("behaviours"), dict) and "verdict" in r["behaviours"]:
+            parts.append(f"the scripted-behaviour probe: {r['behaviours']['verdict']}")
         if parts:
             out.append(f"Diagnostics of {r['feature_set']} (seed {r['seed']}): {_join(parts)}.")
     return out
@@ -234,8 +236,8 @@ def run_body(results: dict, media: Media, prefix: str, diagnostics: tuple[dict, 
         first.setdefault(r["feature_set"], r)
     clips = {fs: media.rollout(cfg["task"], r["stages"], int(r["seed"])) for fs, r in first.items()}
     diag, diag_dir = diagnostics if diagnostics else (None, None)
-    lead = [trained_sentence(results)] + [verdict_sentence(n, a) for n, a in groups.items()]
-    lead += [s for s in [animation_sentence(cfg["task"], clips)] if s] + (diagnostics_sentences(diag, cfg["task"]) if diag else [])
+    lead = summary_sentences(results) + [s for s in [animation_sentence(cfg["task"], clips)] if s]
+    lead += diagnostics_sentences(diag, cfg["task"]) if diag else []
     header, trs = table_rows(results)
     body = ['<div class="lead">' + "".join(f"<p>{esc(s)}</p>" for s in lead) + "</div>",
             '<h2>Rollouts: PREF (left) and GT (right), same start states</h2><div class="gifs">']
@@ -249,15 +251,19 @@ def run_body(results: dict, media: Media, prefix: str, diagnostics: tuple[dict, 
                     "true return, learned return and success of PREF and GT (mean ± std over seeds)"))
     if diag:
         body += ["<h2>Diagnostics</h2><p>EPIC distance to the true reward (95% bootstrap interval) on the reward-learning "
-                 "data and on PREF rollouts; symmetric KL between reward-learning and PREF state-action pairs; the pre-RL probe.</p>",
-                 table(["features", "seed", "EPIC reward learning", "EPIC RL", "sym. KL", "probe"],
+                 "data and on PREF rollouts; symmetric KL between reward-learning and PREF state-action pairs; the pre-RL feature "
+                 "probe; the scripted behaviours the learned reward ranks above GT although far below it in truth.</p>",
+                 table(["features", "seed", "EPIC reward learning", "EPIC RL", "sym. KL", "probe", "behaviours flagged"],
                        [[esc(r["feature_set"]), r["seed"], _ci(r["epic"].get("reward_learning")), _ci(r["epic"].get("rl")),
                          f"{r['kl']['symmetric']:.2f}" if "symmetric" in r.get("kl", {}) else "n/a",
-                         f"{r['probe']['score']:.2f} ({esc(r['probe']['verdict'])})"] for r in diag["rows"]])]
+                         f"{r['probe']['score']:.2f} ({esc(r['probe']['verdict'])})",
+                         esc(", ".join(r["behaviours"]["flagged"]) or "none") if "flagged" in r.get("behaviours", {}) else "n/a"]
+                        for r in diag["rows"]])]
         for r in diag["rows"]:
             body.append(f'<h3>{esc(r["feature_set"])}, seed {r["seed"]}</h3><div class="diag">')
             for key, caption in (("saliency_pref", "saliency along a PREF rollout"), ("saliency_gt", "saliency along a GT rollout"),
-                                 ("spread", "feature spread"), ("scatter", "feature vs true reward")):
+                                 ("spread", "feature spread"), ("scatter", "feature vs true reward"),
+                                 ("behaviours", "scripted behaviours: learned vs true return")):
                 copied = key in r["figures"] and media.copy(diag_dir / r["figures"][key], f"{prefix}_{r['figures'][key]}")
                 if copied:
                     body.append(img(copied, caption))
@@ -278,7 +284,7 @@ def write_report(results: dict, directory: Path, diagnostics_dir: Path | None = 
     shutil.copyfile(media.dir / "run_returns.png", directory / "returns.png")
     for fs, clip in clips.items():  # the end of each PREF | GT episode as a still, e.g. for a README
         if clip:
-            shutil.copyfile(clip["still"], directory / f"pref_vs_gt_{slug(fs)}.png")
+            shutil.copyfile(media.dir / Path(clip["name"]).with_suffix(".png"), directory / f"pref_vs_gt_{slug(fs)}.png")
     cfg = _config(results)
     md = t1.format_table(results["groups"])
     (directory / "report.md").write_text(f"# {results['name']}: {cfg['task']}, size {cfg['size']}\n\n" + "\n\n".join(lead) +
