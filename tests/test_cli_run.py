@@ -15,8 +15,10 @@ def test_run_prints_table_and_writes_report(tmp_path, capsys):
     results = json.loads((run_dir / "results.json").read_text())
     assert results["config"]["rl"]["steps"] == 1500 and results["config"]["size"] == "12"
     html = (run_dir / "report.html").read_text()
-    assert "<table>" in html and "data:image/png;base64," in html
-    assert (run_dir / "returns.png").stat().st_size > 5000
+    assert "<table>" in html and 'src="media/run_returns.png"' in html
+    assert (run_dir / "returns.png").stat().st_size > 5000 and (run_dir / "media" / "run_returns.png").exists()
+    # The terminal ends with what the run found, then where the report is.
+    assert "causal: " in out and ("misidentified" in out) and out.rstrip().endswith("report.html")
 
 
 def test_run_rejects_bad_options_in_one_line(tmp_path, capsys):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from misreward import cli, pipeline
-from misreward.artifacts import config_hash, read_json
+from misreward.artifacts import write_json, config_hash, read_json
 from misreward.data.rollouts import rollout
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError
@@ -93,11 +93,15 @@ def test_rerun_reuses_stages_and_default_hashes_are_unchanged(ckpt_run, tmp_path
     assert all(p.done for p in plan.policies.values()) and len(plan.policies) == 4  # expert, its checkpointed re-run, GT, PREF
     assert _stage(results["rows"][0], "pref").name in plan.policies
     # Pinned hashes of default stages: a finished marker under the old name is found, nothing is built.
+    # (Reuse checks that config.json hashes to the directory's name, so each fake holds today's config.)
+    cfg = tiny(size=12, n_val=6, n_test=6)
+    configs = {"policies": pipeline.policy_config("reacher", RLConfig("sac", 1500).resolved(), 0),
+               "datasets": pipeline.dataset_config(cfg, "e", 0)}
     for stage, name in (("policies", "0c3af4e16639"), ("datasets", "e8d4b0c57d8c")):
         (tmp_path / stage / name).mkdir(parents=True)
+        write_json(tmp_path / stage / name / "config.json", {"stage": stage, "config": configs[stage]})
         (tmp_path / stage / name / "DONE").write_text("")
     assert pipeline.policy_stage(tmp_path, "reacher", RLConfig("sac", 1500), 0).name == "0c3af4e16639"
-    cfg = tiny(size=12, n_val=6, n_test=6)
     assert pipeline.dataset_stage(tmp_path, cfg, tmp_path / "e", 0).name == "e8d4b0c57d8c"
 
 

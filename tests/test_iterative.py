@@ -94,10 +94,11 @@ def test_train_reward_from_an_initial_model_starts_at_its_weights():
     features = rng.normal(size=(8, 5, 3)).astype(np.float32)
     data = PreferenceSet(features, [[0, 1], [2, 3], [4, 5], [6, 7]], [1, 0, 1, 0])
     init, _ = train_reward(data, data, ["a", "b", "c"], RewardConfig(max_epochs=3))
-    frozen, _ = train_reward(data, data, ["a", "b", "c"], RewardConfig(lr=0.0, weight_decay=0.0, max_epochs=2), init=init)
+    # (lr must be > 0: a vanishing one leaves the weights where init put them.)
+    frozen, _ = train_reward(data, data, ["a", "b", "c"], RewardConfig(lr=1e-12, weight_decay=0.0, max_epochs=2), init=init)
     moved, _ = train_reward(data, data, ["a", "b", "c"], RewardConfig(lr=0.01, max_epochs=2), init=init)
     x = features.reshape(-1, 3)
-    assert np.array_equal(frozen.predict(x), init.predict(x))
+    np.testing.assert_allclose(frozen.predict(x), init.predict(x), atol=1e-6)
     assert not np.allclose(moved.predict(x), init.predict(x)) and frozen is not init
     with pytest.raises(MisrewardError, match="initial reward model reads features"):
         train_reward(data, data, ["a", "b", "d"], init=init)

@@ -93,7 +93,7 @@ def test_build_of_a_killed_process_is_cleaned_up_and_a_live_one_kept(tmp_path):
     unowned.mkdir()
     done = run_stage(tmp_path, "s", {"a": 1}, lambda out: (out / "ok.txt").write_text("y"))
     assert not leftover[0].exists() and unowned.exists()
-    assert sorted(p.name for p in done.iterdir()) == ["DONE", "config.json", "ok.txt"]
+    assert sorted(p.name for p in done.iterdir()) == ["DONE", "MANIFEST.json", "config.json", "ok.txt"]
 
 
 def test_same_seed_same_numbers(tmp_path):
