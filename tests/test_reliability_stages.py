@@ -14,6 +14,7 @@ import pytest
 
 from misreward import artifacts, pipeline
 from misreward.cli import main
+from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError
 from misreward.policy.algorithms import RLConfig
 from misreward.reward.model import RewardModel
@@ -222,3 +223,18 @@ def test_label_out_directory_and_os_errors_are_one_line(tmp_path, capsys):
     assert err.startswith("misreward: error: File exists") and "-v" in err and len(err.splitlines()) == 1
     assert main([*label, "--out", str(tmp_path / "p.npz"), "--export", str(tmp_path / "x")]) == 0
     assert sorted(p.name for p in (tmp_path / "x").iterdir())[:2] == ["features.npy", "labels.npy"]
+
+
+def test_a_damaged_trajectory_file_in_a_stage_is_moved_aside_with_advice_that_works(tmp_path):
+    t = Trajectories(np.zeros((2, 3, 1), np.float32), np.zeros((2, 3), np.float32), ["x"], ["causal"],
+                     np.zeros(2), np.zeros(2, bool), np.full(2, 3))
+    stage = artifacts.run_stage(tmp_path, "datasets", {"a": 1}, lambda out: t.save(out / "test.npz"))
+    (stage / "test.npz").write_bytes(b"not a zip")
+    with pytest.raises(MisrewardError, match="moved it aside.*rerun to rebuild it"):
+        Trajectories.load(stage / "test.npz")
+    assert not stage.exists() and list(tmp_path.glob("datasets/.*.bad-*"))
+    rebuilt = artifacts.run_stage(tmp_path, "datasets", {"a": 1}, lambda out: t.save(out / "test.npz"))
+    assert Trajectories.load(rebuilt / "test.npz").features.shape == (2, 3, 1)
+    with pytest.raises(MisrewardError, match="cannot read trajectories from"):
+        (tmp_path / "loose.npz").write_bytes(b"junk")
+        Trajectories.load(tmp_path / "loose.npz")

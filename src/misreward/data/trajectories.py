@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from misreward.artifacts import is_done, load_error
 from misreward.errors import MisrewardError, check
 
 
@@ -91,7 +92,9 @@ class Trajectories:
                 return Trajectories(z["features"], z["rewards"], [str(c) for c in z["columns"]],
                                     [str(c) for c in z["tags"]], z["source"], z["success"], z["lengths"])
         except (OSError, KeyError, ValueError) as e:
-            raise MisrewardError(f"cannot read trajectories from {path}: {e}; delete it to regenerate") from None
+            if is_done(Path(path).parent):  # a stage's file: verified, moved aside, rebuilt on rerun
+                raise load_error(Path(path).parent, f"trajectories {Path(path).name}", e) from None
+            raise MisrewardError(f"cannot read trajectories from {path}: {e}") from None
 
 
 def validate_arrays(features: np.ndarray, rewards: np.ndarray, min_trajectories: int = 2) -> None:
