@@ -101,12 +101,22 @@ def test_a_cell_whose_worker_is_killed_counts_every_attempt(tmp_path):
             killed.add(pid)
         time.sleep(0.05)
     sweep.join()
+    _shutdown_ray()
     res = result["r"]
     (failure,) = store.failures(tmp_path, "killed")
     assert len(res.failed) == 1 and failure["attempts"] == 2 and len(killed) == 2  # no hidden Ray retries
 
 
+def _shutdown_ray() -> None:
+    """Leave no Ray connection in the test process: a later test's cluster going down with its
+    SIGKILLed driver must not take this process's Ray core worker (which exits on a lost GCS) along."""
+    import ray
+
+    ray.shutdown()
+
+
 def test_ray_sweep_resumes_after_its_driver_is_sigkilled(tmp_path):
+    _shutdown_ray()
     path = study_file(tmp_path, "driver", seeds=2, feature_sets=("full", "causal"))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "misreward.cli", "study", path, "--workers", "2", "--out", str(out), "--no-diagnostics"]
