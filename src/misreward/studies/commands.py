@@ -182,7 +182,7 @@ def add_study_command(sub) -> None:
 
 
 def add_commands(sub) -> None:
-    add_run_options(sub.add_parser("demo", help="Reacher's misidentification at a small budget (~15 min on 2 cores): "
-                                                "the distractor reward vs the causal state, diagnosed, with a report"), "demo")
+    add_run_options(sub.add_parser("demo", help="Reacher's misidentification at a small budget (~12 min on 2 cores): "
+                                                "the distractor reward vs the causal one, diagnosed, with a report"), "demo")
     add_run_options(sub.add_parser("run", help="the Table-1 pipeline (PREF vs GT) for a task, with presets"), "paper")
     add_study_command(sub)
