@@ -18,9 +18,10 @@ adds one rollout fragment (SAC's ``rollout_fragment_length`` = 1, ``num_workers`
 so it trains **one batch of 4096 per env step**. SB3 expresses that exactly with one env,
 ``train_freq=1``, ``gradient_steps=1``. ``timesteps_per_iteration=400`` only sets RLlib's
 reporting interval. Defaults that already agree: buffer 1e6, tau 5e-3, target update every step,
-initial α 1, target entropy −|A|, twin Q, ReLU, squashed Gaussian. It costs ~16x today's recipe per
-env step (a 4096 batch per step): about 90 ms per update here, ~1 day of a core per 1M steps.
-"paper-fast" keeps everything but takes one update per 8 env steps (8 envs), ~8x cheaper.
+initial α 1, target entropy −|A|, twin Q, ReLU, squashed Gaussian. A 4096 batch every env step
+costs 13x today's recipe: 45 ms per update, ~12.6 core-hours per 1M steps on these machines
+(``benchmarks/bench_sac_recipes.py``). "paper-fast" keeps everything but takes one update per 8 env
+steps (8 envs): 1.4 core-hours per 1M steps.
 """
 
 from __future__ import annotations
