@@ -362,6 +362,10 @@ def check_run(cfg: PipelineConfig) -> None:
     check_variants(cfg)
     for rl in (cfg.expert, cfg.rl):
         check_compatible(cfg.task, rl.resolved().algo)
+        # Population stages are trained by policy.population.train_population; the pipeline does not
+        # group its stages into populations yet, and must not train SB3 under a population hash.
+        check(rl.resolved().backend == "sb3", "the pipeline trains its policies with SB3 (backend='sb3'); the population "
+                                               "backend runs through misreward.policy.population.train_population for now")
 
 
 def _gt_job(cfg_dict: dict, stages: str, seed: int) -> None:
