@@ -368,20 +368,27 @@ def check_run(cfg: PipelineConfig) -> None:
                                                "backend runs through misreward.policy.population.train_population for now")
 
 
+def evaluations(root: Path, task: str, policy_dir: Path, n_episodes: int, seed: int) -> tuple[Path, Path]:
+    """The deterministic and the sampled-action evaluation stages of a policy."""
+    return tuple(evaluation_stage(root, task, policy_dir, n_episodes, seed, stochastic) for stochastic in (False, True))
+
+
+def pref_policy(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set: str, seed: int) -> tuple[Path, Path, Path | None]:
+    """(reward, PREF policy, KL discriminator or None) of a feature set and seed."""
+    reward_dir = reward_stage(root, cfg, dataset_dir, feature_set, seed)
+    pref_dir = policy_stage(root, cfg.task, cfg.rl, seed, reward_dir)
+    return (reward_dir, *kl_penalized(root, cfg, dataset_dir, reward_dir, pref_dir, seed))
+
+
 def _gt_job(cfg_dict: dict, stages: str, seed: int) -> None:
     cfg = PipelineConfig.from_dict(cfg_dict)
-    gt_dir = policy_stage(Path(stages), cfg.task, cfg.rl, seed)
-    for stochastic in (False, True):
-        evaluation_stage(Path(stages), cfg.task, gt_dir, cfg.eval_episodes, seed, stochastic)
+    evaluations(Path(stages), cfg.task, policy_stage(Path(stages), cfg.task, cfg.rl, seed), cfg.eval_episodes, seed)
 
 
 def _pref_job(cfg_dict: dict, stages: str, dataset_dir: str, feature_set: str, seed: int) -> None:
-    cfg, stages = PipelineConfig.from_dict(cfg_dict), Path(stages)
-    reward_dir = reward_stage(stages, cfg, Path(dataset_dir), feature_set, seed)
-    pref_dir = policy_stage(stages, cfg.task, cfg.rl, seed, reward_dir)
-    pref_dir, _ = kl_penalized(stages, cfg, Path(dataset_dir), reward_dir, pref_dir, seed)
-    for stochastic in (False, True):
-        evaluation_stage(stages, cfg.task, pref_dir, cfg.eval_episodes, seed, stochastic)
+    cfg = PipelineConfig.from_dict(cfg_dict)
+    _, pref_dir, _ = pref_policy(Path(stages), cfg, Path(dataset_dir), feature_set, seed)
+    evaluations(Path(stages), cfg.task, pref_dir, cfg.eval_episodes, seed)
 
 
 def _build_in_parallel(cfg: PipelineConfig, stages: Path, expert_dir: Path, workers: int) -> None:
@@ -425,13 +432,10 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
         test = Trajectories.load(dataset_dir / "test.npz")
         random_return = float(test.returns()[test.source == 1.0].mean()) if (test.source == 1.0).any() else float(test.returns().min())
         gt_dir = policy_stage(stages, cfg.task, cfg.rl, seed)
-        gt_eval_dir = evaluation_stage(stages, cfg.task, gt_dir, cfg.eval_episodes, seed)
-        gt_stoch_dir = evaluation_stage(stages, cfg.task, gt_dir, cfg.eval_episodes, seed, stochastic=True)
+        gt_eval_dir, gt_stoch_dir = evaluations(stages, cfg.task, gt_dir, cfg.eval_episodes, seed)
         for fs in cfg.feature_sets:
-            reward_dir = reward_stage(stages, cfg, dataset_dir, fs, seed)
+            reward_dir, pref_dir, disc_dir = pref_policy(stages, cfg, dataset_dir, fs, seed)
             metrics = read_json(reward_dir / "metrics.json")
-            pref_dir = policy_stage(stages, cfg.task, cfg.rl, seed, reward_dir)
-            pref_dir, disc_dir = kl_penalized(stages, cfg, dataset_dir, reward_dir, pref_dir, seed)
             pref_eval_dir = evaluation_stage(stages, cfg.task, pref_dir, cfg.eval_episodes, seed)
             history = None
             if cfg.iterations:  # the online loop goes on from here; the row reports its last round
