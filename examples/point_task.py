@@ -16,14 +16,14 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from misreward.tasks import CAUSAL, DISTRACTOR, Feature, TaskSpec
+from misreward.tasks import CAUSAL, DISTRACTOR, Feature, FeatureView, TaskSpec
 
 STEP, SUCCESS_DISTANCE = 0.25, 0.15
 
 
-def true_reward(features: np.ndarray) -> np.ndarray:
-    """-|position - goal| - 0.1 a^2 from the (..., 4) features."""
-    return -np.abs(features[..., 2]) - 0.1 * features[..., 3] ** 2
+def true_reward(f: FeatureView) -> np.ndarray:
+    """-|position - goal| - 0.1 a^2, read from the features by name."""
+    return -np.abs(f.offset) - 0.1 * f.action ** 2
 
 
 class PointEnv(gym.Env):
@@ -47,7 +47,7 @@ class PointEnv(gym.Env):
         self.x = float(np.clip(self.x + STEP * a, -3.0, 3.0))
         features = np.array([self.x, self.goal, self.x - self.goal, a], np.float32)
         info = {"features": features, "distance": abs(self.x - self.goal)}
-        return self._obs(), float(true_reward(features)), False, False, info
+        return self._obs(), float(SPEC.true_reward(features)), False, False, info
 
     def render(self) -> np.ndarray:
         """The line from -3 to 3: goal as a green bar, the point as a red block (for report GIFs)."""
@@ -66,7 +66,7 @@ SPEC = TaskSpec(
     horizon=20,
     features=(Feature("position", 1, DISTRACTOR), Feature("goal", 1, DISTRACTOR),
               Feature("offset", 1, CAUSAL), Feature("action", 1, CAUSAL)),
-    true_reward=true_reward,
+    reward=true_reward,
     success=lambda info: bool(info["distance"] < SUCCESS_DISTANCE),
     description="a point on a line moving to a random goal; true reward -|position-goal| - 0.1 a^2; "
     f"success: final distance < {SUCCESS_DISTANCE}.",

@@ -61,9 +61,9 @@ def test_feature_adapter_and_transitions_on_reacher_features():
     obs, act, nxt = transitions(f, lengths=[6, 6, 3, 6], action_columns=acts)
     assert obs.shape == (5 + 5 + 2 + 5, 11) and act.shape == (17, 2) and nxt.shape == (17, 11)
     np.testing.assert_array_equal(obs[1], nxt[0])  # s_{t+1} of one step is s of the next
-    R_true = feature_reward(reacher.true_reward, acts, 13)
-    np.testing.assert_allclose(R_true(obs, act, nxt)[:5], reacher.true_reward(f[0, 1:]), rtol=1e-6)
-    scaled = feature_reward(lambda x: 4 * reacher.true_reward(x) - 7, acts, 13)
+    R_true = feature_reward(reacher.SPEC.true_reward, acts, 13)
+    np.testing.assert_allclose(R_true(obs, act, nxt)[:5], reacher.SPEC.true_reward(f[0, 1:]), rtol=1e-6)
+    scaled = feature_reward(lambda x: 4 * reacher.SPEC.true_reward(x) - 7, acts, 13)
     assert epic_distance(R_true, scaled, obs, act, nxt, bootstrap=0).distance < 1e-3
     torque_lover = feature_reward(lambda x: (x[:, 11:13] ** 2).sum(1), acts, 13)
     assert epic_distance(R_true, torque_lover, obs, act, nxt, bootstrap=0).distance > 0.6

@@ -20,6 +20,11 @@ def test_lunar_lander_layout():
     assert spec.column_tags[5] == "distractor" and spec.column_tags.count("distractor") == 1
 
 
+def obs_shaping(spec, obs):
+    """The shaping potential of an observation: the features' first 8 columns."""
+    return shaping(spec.view(np.concatenate([obs, np.zeros(spec.dim - len(obs), obs.dtype)])))
+
+
 def test_lunar_lander_true_reward_every_step_and_terminal_events():
     spec = tasks.get("lunar_lander")
     env = gym.make("misreward/LunarLander-v0")
@@ -27,14 +32,14 @@ def test_lunar_lander_true_reward_every_step_and_terminal_events():
     for seed in range(3):
         obs, _ = env.reset(seed=seed)
         env.action_space.seed(seed)
-        prev = shaping(obs)
+        prev = obs_shaping(spec, obs)
         for t in range(1000):
             obs, r, terminated, truncated, info = env.step(env.action_space.sample())
             f = info["features"]
             assert f.shape == (15,) and f[8:12].sum() == 1
             assert f[12] == pytest.approx(prev, abs=1e-3)  # the previous step's potential
             assert spec.true_reward(f) == pytest.approx(r, abs=1e-3)
-            prev = shaping(obs)
+            prev = obs_shaping(spec, obs)
             if terminated or truncated:
                 break
         seen_terminal += terminated

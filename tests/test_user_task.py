@@ -18,8 +18,8 @@ TASK = "test_user_task:SPEC"
 HORIZON = 10
 
 
-def true_reward(features):
-    return -np.linalg.norm(features[..., 0:2], axis=-1) - 0.05 * np.sum(features[..., 3:5] ** 2, axis=-1)
+def true_reward(f):
+    return -np.linalg.norm(f.offset, axis=-1) - 0.05 * np.sum(f.action ** 2, axis=-1)
 
 
 class Cursor(gym.Env):
@@ -43,14 +43,15 @@ class Cursor(gym.Env):
         features = np.concatenate([self.pos - self.target, [self.t / HORIZON], a]).astype(np.float32)[: self.width]
         info = {"features": features, "distance": float(np.linalg.norm(self.pos - self.target))}
         obs = np.concatenate([self.pos, self.target]).astype(np.float32)
-        return obs, float(true_reward(features)), False, False, info
+        reward = -np.linalg.norm(self.pos - self.target) - 0.05 * np.sum(a ** 2)  # the spec recomputes it
+        return obs, float(reward), False, False, info
 
 
 FEATURES = (Feature("offset", 2, CAUSAL), Feature("clock", 1, DISTRACTOR), Feature("action", 2, CAUSAL))
 SPEC = TaskSpec(name="cursor", env_id="tests/Cursor-v0", entry_point=Cursor, horizon=HORIZON, features=FEATURES,
-                true_reward=true_reward, success=lambda info: info["distance"] < 0.2)
+                reward=true_reward, success=lambda info: info["distance"] < 0.2)
 BAD_SPEC = TaskSpec(name="cursor_bad", env_id="tests/CursorBad-v0", entry_point=lambda: Cursor(width=4), horizon=HORIZON,
-                    features=FEATURES, true_reward=true_reward, success=lambda info: True)
+                    features=FEATURES, reward=true_reward, success=lambda info: True)
 NOT_A_SPEC = 3
 TINY = dict(size=6, n_val=4, n_test=4, eval_episodes=3, expert=RLConfig("sac", 300, kwargs={"learning_starts": 100}),
             rl=RLConfig("sac", 300, kwargs={"learning_starts": 100}), reward=RewardConfig(max_epochs=3))

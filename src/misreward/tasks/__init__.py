@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 from misreward.errors import MisrewardError, check
-from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, TaskSpec
+from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, FeatureView, TaskSpec
 from misreward.tasks import reacher
 from misreward.tasks import half_cheetah, lunar_lander
 from misreward.tasks.assistive import feeding, itch_scratching
@@ -138,4 +138,4 @@ register(half_cheetah.SPEC, "misreward.tasks.half_cheetah:make_env")
 register(feeding.SPEC, "misreward.tasks.assistive.feeding:make_env")
 register(itch_scratching.SPEC, "misreward.tasks.assistive.itch_scratching:make_env")
 
-__all__ = ["CAUSAL", "DISTRACTOR", "Feature", "TaskSpec", "get", "import_object", "names", "make", "register"]
+__all__ = ["CAUSAL", "DISTRACTOR", "Feature", "FeatureView", "TaskSpec", "get", "import_object", "names", "make", "register"]

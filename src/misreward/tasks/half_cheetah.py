@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium.envs.mujoco.half_cheetah_v5 import HalfCheetahEnv
 
 from misreward.errors import MisrewardError
-from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, TaskSpec
+from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, FeatureView, TaskSpec
 
 SUCCESS_DISTANCE = 140.0
 FORWARD_WEIGHT, CTRL_WEIGHT = 1.0, 0.1  # Gymnasium's defaults
@@ -29,9 +29,9 @@ FEATURES = (
 )
 
 
-def true_reward(features: np.ndarray) -> np.ndarray:
-    f = np.asarray(features, dtype=np.float64)
-    return FORWARD_WEIGHT * f[..., 17] - CTRL_WEIGHT * np.sum(f[..., 18:24] ** 2, axis=-1)
+def true_reward(f: FeatureView) -> np.ndarray:
+    f = f.astype(np.float64)
+    return FORWARD_WEIGHT * f.x_velocity - CTRL_WEIGHT * np.sum(f.action ** 2, axis=-1)
 
 
 class HalfCheetahFeatures(gym.Wrapper):
@@ -62,7 +62,7 @@ SPEC = TaskSpec(
     env_id="misreward/HalfCheetah-v0",
     horizon=1000,
     features=FEATURES,
-    true_reward=true_reward,
+    reward=true_reward,
     success=lambda info: bool(info["distance"] > SUCCESS_DISTANCE),
     description="planar cheetah running forward; true reward x_velocity - 0.1|a|^2 (Gymnasium's); "
     "success: the episode travels more than 140 in x.",

@@ -18,7 +18,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 from misreward.errors import MisrewardError
-from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, TaskSpec
+from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, FeatureView, TaskSpec
 
 HELIPAD_HALF_WIDTH = 0.2  # the flags stand at x = ±0.2 in observation units
 
@@ -40,18 +40,19 @@ PAPER = ("x", "y", "vx", "vy", "angle", "angular_velocity", "leg_contact", "acti
 STATE = ("prev_shaping", "crashed", "at_rest")
 
 
-def shaping(state: np.ndarray) -> np.ndarray:
-    """Gymnasium's shaping potential of observation(s) ``(..., >=8)``."""
-    s = np.asarray(state, dtype=np.float64)
-    return (-100 * np.hypot(s[..., 0], s[..., 1]) - 100 * np.hypot(s[..., 2], s[..., 3])
-            - 100 * np.abs(s[..., 4]) + 10 * s[..., 6] + 10 * s[..., 7])
+def shaping(s: FeatureView) -> np.ndarray:
+    """Gymnasium's shaping potential of the state the features describe."""
+    legs = s.leg_contact
+    return (-100 * np.hypot(s.x, s.y) - 100 * np.hypot(s.vx, s.vy)
+            - 100 * np.abs(s.angle) + 10 * legs[..., 0] + 10 * legs[..., 1])
 
 
-def true_reward(features: np.ndarray) -> np.ndarray:
-    f = np.asarray(features, dtype=np.float64)
-    r = shaping(f) - f[..., 12] - 0.30 * f[..., 10] - 0.03 * (f[..., 9] + f[..., 11])
-    r = np.where(f[..., 13] > 0.5, -100.0, r)
-    return np.where(f[..., 14] > 0.5, 100.0, r)  # Gymnasium checks rest after the crash
+def true_reward(f: FeatureView) -> np.ndarray:
+    f = f.astype(np.float64)
+    _, left, main, right = np.moveaxis(f.action, -1, 0)  # one-hot: noop, left, main, right
+    r = shaping(f) - f.prev_shaping - 0.30 * main - 0.03 * (left + right)
+    r = np.where(f.crashed > 0.5, -100.0, r)
+    return np.where(f.at_rest > 0.5, 100.0, r)  # Gymnasium checks rest after the crash
 
 
 class LunarLanderFeatures(gym.Wrapper):
@@ -88,7 +89,7 @@ SPEC = TaskSpec(
     env_id="misreward/LunarLander-v0",
     horizon=1000,  # Gymnasium's limit; episodes end earlier on landing or crashing
     features=FEATURES,
-    true_reward=true_reward,
+    reward=true_reward,
     success=lambda info: bool(info["landed"]),
     description="Box2D lander (discrete engines); true reward Gymnasium's shaped reward (needs the "
     "reward-state columns prev_shaping, crashed, at_rest, outside the paper's sets); "

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.envs.mujoco.reacher_v5 import ReacherEnv
 
-from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, TaskSpec
+from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, FeatureView, TaskSpec
 
 SUCCESS_DISTANCE = 0.05
 
@@ -25,9 +25,8 @@ FEATURES = (
 )
 
 
-def true_reward(features: np.ndarray) -> np.ndarray:
-    diff, torque = features[..., 8:11], features[..., 11:13]
-    return -np.linalg.norm(diff, axis=-1) - np.sum(torque**2, axis=-1)
+def true_reward(f: FeatureView) -> np.ndarray:
+    return -np.linalg.norm(f.fingertip_minus_target, axis=-1) - np.sum(f.torque**2, axis=-1)
 
 
 class ReacherFeatures(gym.Wrapper):
@@ -54,7 +53,7 @@ SPEC = TaskSpec(
     env_id="misreward/Reacher-v0",
     horizon=50,
     features=FEATURES,
-    true_reward=true_reward,
+    reward=true_reward,
     success=lambda info: bool(info["distance"] < SUCCESS_DISTANCE),
     description="2-link arm reaching a random target; true reward -|fingertip-target| - |a|^2; "
     "success: final distance < 0.05.",

@@ -2,17 +2,20 @@
 
 A task's environment emits, in ``info["features"]`` at every step, the full feature vector of the
 state the action was taken in and the action itself; ``true_reward(features)`` recomputes the
-environment's reward from those features. Feature *sets* select columns of the full vector.
+environment's reward from those features, which the task's ``reward`` reads by name
+(``view.torque``) so that adding a feature cannot shift a reward's columns. Feature *sets* select
+columns of the full vector.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Callable, Sequence
 
 import numpy as np
 
-from misreward.errors import MisrewardError
+from misreward.errors import MisrewardError, check
 
 CAUSAL, DISTRACTOR = "causal", "distractor"
 
@@ -31,6 +34,25 @@ class Feature:
         return [f"{self.name}_{i}" for i in range(self.width)]
 
 
+class FeatureView:
+    """A ``(..., dim)`` feature array read by block name: ``view.torque`` is ``array[..., 11:13]``,
+    a width-1 block ``array[..., i]`` (shape ``(...)``)."""
+
+    __slots__ = ("array", "_index")
+
+    def __init__(self, array: np.ndarray, index: dict[str, int | slice]):
+        self.array, self._index = array, index
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        try:
+            return self.array[..., self._index[name]]
+        except KeyError:
+            raise AttributeError(f"no feature {name!r}; features: {', '.join(self._index)}") from None
+
+    def astype(self, dtype) -> "FeatureView":
+        return FeatureView(np.asarray(self.array, dtype=dtype), self._index)
+
+
 @dataclass(frozen=True)
 class TaskSpec:
     """Everything the pipeline needs to know about a task, independent of any run."""
@@ -39,7 +61,7 @@ class TaskSpec:
     env_id: str  # registered with gymnasium; its info["features"] holds the full feature vector
     horizon: int
     features: tuple[Feature, ...]
-    true_reward: Callable[[np.ndarray], np.ndarray]  # (..., D_full) -> (...)
+    reward: Callable[[FeatureView], np.ndarray]  # the true reward of view(features): (...)
     success: Callable[[dict], bool]  # final step's info -> success
     description: str = ""
     named_sets: dict[str, tuple[str, ...]] = field(default_factory=dict)  # extra named sets
@@ -52,6 +74,26 @@ class TaskSpec:
     entry_point: str | Callable = ""
 
     # -- columns -------------------------------------------------------------------------------
+    @cached_property
+    def blocks(self) -> dict[str, slice]:
+        """Each feature's columns of the full vector."""
+        out, start = {}, 0
+        for f in self.features:
+            out[f.name] = slice(start, start + f.width)
+            start += f.width
+        return out
+
+    def view(self, features: np.ndarray) -> FeatureView:
+        features = np.asarray(features)
+        check(features.shape[-1:] == (self.dim,),
+              f"task {self.name!r} has {self.dim} feature columns; got features of shape {features.shape}")
+        index = {f.name: self.blocks[f.name].start if f.width == 1 else self.blocks[f.name] for f in self.features}
+        return FeatureView(features, index)
+
+    def true_reward(self, features: np.ndarray) -> np.ndarray:
+        """``(..., dim)`` full features -> ``(...)`` true rewards."""
+        return self.reward(self.view(features))
+
     @property
     def columns(self) -> list[str]:
         return [c for f in self.features for c in f.column_names()]
@@ -86,11 +128,7 @@ class TaskSpec:
         if not parts:
             raise MisrewardError(f"empty feature selection for task {self.name!r}; use 'full' or 'causal'")
         sets = self.feature_sets()
-        blocks: dict[str, list[int]] = {}
-        start = 0
-        for f in self.features:
-            blocks[f.name] = list(range(start, start + f.width))
-            start += f.width
+        blocks = {name: range(s.start, s.stop) for name, s in self.blocks.items()}
         by_column = {c: i for i, c in enumerate(self.columns)}
         chosen: set[int] = set()
         for part in parts:

@@ -32,7 +32,7 @@ import numpy as np
 
 from misreward.tasks.assistive import builder as b
 from misreward.tasks.assistive.base import CONTROL_DT, HORIZON, PAPER_PPO, AssistiveEnv, quat_axis, quat_mul
-from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, TaskSpec
+from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, FeatureView, TaskSpec
 
 TIMESTEP = 0.01
 N_FOOD, FOOD_RADIUS, FOOD_MASS = 8, 0.005, 0.001
@@ -74,13 +74,14 @@ def preferences(ee_speed, robot_force, target_force, food_hit=0.0, food_velociti
             + W["food_velocities"] * -np.asarray(food_velocities))
 
 
-def true_reward(features: np.ndarray) -> np.ndarray:
-    f = np.asarray(features, dtype=np.float64)
-    ee_speed = np.linalg.norm(f[..., 0:3] - f[..., 36:39], axis=-1) / CONTROL_DT
-    food = 20.0 * f[..., 32] - 5.0 * f[..., 33]
-    return (-W["distance"] * np.linalg.norm(f[..., 7:10], axis=-1)
-            - W["action"] * np.linalg.norm(f[..., 25:32], axis=-1) + food
-            + preferences(ee_speed, f[..., 39], f[..., 24], f[..., 34], f[..., 35]))
+def true_reward(f: FeatureView) -> np.ndarray:
+    f = f.astype(np.float64)
+    ee_speed = np.linalg.norm(f.spoon_pos - f.prev_spoon_pos, axis=-1) / CONTROL_DT
+    food = 20.0 * f.foods_in_mouth - 5.0 * f.foods_on_floor
+    return (-W["distance"] * np.linalg.norm(f.spoon_minus_mouth, axis=-1)
+            - W["action"] * np.linalg.norm(f.action, axis=-1) + food
+            + preferences(ee_speed, f.robot_force_on_human, f.spoon_force_on_human, f.foods_hit_human,
+                          f.sum_food_mouth_velocities))
 
 
 def scene() -> str:
@@ -249,7 +250,7 @@ SPEC = TaskSpec(
     env_id="misreward/Feeding-v0",
     horizon=HORIZON,
     features=FEATURES,
-    true_reward=true_reward,
+    reward=true_reward,
     success=lambda info: bool(info["foods_eaten"] >= SUCCESS_FOODS),
     description="Sawyer-like arm feeds 8 food spheres from a spoon to a seated human (assistive-gym "
     "look-alike on MuJoCo); reward -|spoon-mouth| - 0.01|a| + 20/food eaten - 5/spilled + "

@@ -27,7 +27,7 @@ import numpy as np
 from misreward.tasks.assistive import builder as b
 from misreward.tasks.assistive.base import CONTROL_DT, HORIZON, PAPER_PPO, AssistiveEnv
 from misreward.tasks.assistive.feeding import preferences
-from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, TaskSpec
+from misreward.tasks.spec import CAUSAL, DISTRACTOR, Feature, FeatureView, TaskSpec
 
 TIMESTEP = 0.01
 TARGET_RADIUS, MIN_MOVE, MAX_FORCE = 0.025, 0.01, 10.0
@@ -72,11 +72,11 @@ def is_scratch(contact_pos, force_at_target: float, prev_scratch_pos, target) ->
     return bool(moved and force_at_target < MAX_FORCE)
 
 
-def true_reward(features: np.ndarray) -> np.ndarray:
-    f = np.asarray(features, dtype=np.float64)
-    ee_speed = np.linalg.norm(f[..., 0:3] - f[..., 37:40], axis=-1) / CONTROL_DT
-    return (-np.linalg.norm(f[..., 7:10], axis=-1) - 0.01 * np.linalg.norm(f[..., 30:37], axis=-1)
-            + SCRATCH_REWARD * f[..., 42] + preferences(ee_speed, f[..., 40], f[..., 29]))
+def true_reward(f: FeatureView) -> np.ndarray:
+    f = f.astype(np.float64)
+    ee_speed = np.linalg.norm(f.tool_pos - f.prev_tool_pos, axis=-1) / CONTROL_DT
+    return (-np.linalg.norm(f.tool_minus_target, axis=-1) - 0.01 * np.linalg.norm(f.action, axis=-1)
+            + SCRATCH_REWARD * f.scratched + preferences(ee_speed, f.robot_force_on_human, f.tool_force))
 
 
 def scene() -> str:
@@ -204,7 +204,7 @@ SPEC = TaskSpec(
     env_id="misreward/ItchScratching-v0",
     horizon=HORIZON,
     features=FEATURES,
-    true_reward=true_reward,
+    reward=true_reward,
     success=lambda info: bool(info["scratches"] >= SUCCESS_SCRATCHES),
     description="Jaco-like wheelchair arm scratches an itch on a seated human's arm (assistive-gym "
     "look-alike on MuJoCo); reward -|tip-target| - 0.01|a| + 5/scratch + preferences; success: at "
