@@ -104,7 +104,3 @@ def test_parallel_branches_give_the_same_rows(tiny, tmp_path):
         {p.name for p in (root / "stages" / "policies").iterdir()}
     with pytest.raises(MisrewardError, match="workers must be an integer >= 1"):
         pipeline.run(pipeline.preset("quick", **TINY), tmp_path, "tiny", workers=0)
-    population = RLConfig("sac", 1200, backend="population")
-    with pytest.raises(MisrewardError, match="the pipeline trains its policies with SB3"):
-        pipeline.run(pipeline.preset("quick", **{**TINY, "rl": population}), tmp_path / "p", "tiny")
-    assert not (tmp_path / "p").exists()

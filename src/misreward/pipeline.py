@@ -114,8 +114,15 @@ PRESETS = {
 
 
 # Presets that are another preset trained with named recipes (``misreward.recipes``):
-# name -> (base preset, reward recipe, RL recipe).
-RECIPE_PRESETS = {"paper-exact": ("paper", "paper", "paper")}
+# name -> (base preset, reward recipe, RL recipe, expert's RL recipe).
+RECIPE_PRESETS = {
+    "paper-exact": ("paper", "paper", "paper", "ours"),
+    # The demo's experiment as populations: its expert and data (cached by the demo) are shared.
+    "demo-population": ("demo", "paper", "population", "ours"),
+    # The paper's budget (3 seeds, 1M steps, size L) as populations, the expert included: the
+    # expert trains with the GT policies, then the six PREF policies as two populations of three.
+    "paper-population": ("paper", "paper", "population", "population"),
+}
 
 
 def preset_names() -> list[str]:
@@ -131,7 +138,7 @@ def preset(name: str, task: str | None = None, reward_recipe: str | None = None,
     An RL recipe applies to the algorithms it defines (``paper-exact`` leaves the assistive tasks'
     PPO, already the paper's, as it is; naming ``rl_recipe`` for another algorithm is an error).
     """
-    base, default_reward, default_rl = RECIPE_PRESETS.get(name, (name, "ours", "ours"))
+    base, default_reward, default_rl, expert_rl = RECIPE_PRESETS.get(name, (name, "ours", "ours", "ours"))
     if base not in PRESETS:
         raise MisrewardError(f"unknown preset {name!r}; use one of {', '.join(preset_names())}")
     cfg = PRESETS[base]
@@ -142,6 +149,8 @@ def preset(name: str, task: str | None = None, reward_recipe: str | None = None,
     rl_name = rl_recipe or default_rl
     if rl_recipe is not None or cfg.rl.algo in recipes.RL_RECIPES[rl_name]:
         cfg = replace(cfg, rl=replace(cfg.rl, **recipes.rl_recipe(rl_name, cfg.rl.algo)))
+    if cfg.expert.algo in recipes.RL_RECIPES[expert_rl]:
+        cfg = replace(cfg, expert=replace(cfg.expert, **recipes.rl_recipe(expert_rl, cfg.expert.algo)))
     return replace(cfg, **overrides)
 
 
@@ -197,6 +206,12 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
     rl = rl.resolved()
     check(kl_penalty == 0 or (reward_dir is not None and discriminator_dir is not None),
           "a KL-penalised policy needs a learned reward and a discriminator stage")
+    if rl.backend == "population":  # a population of one; runs group theirs first (train_populations)
+        from misreward.policy.population.stages import PolicyJob, train_population
+
+        check(not checkpoints and not kl_penalty, "the population backend trains plain GT and PREF policies; "
+                                                  "checkpoints and the KL penalty need backend='sb3'")
+        return train_population([PolicyJob(root, task, rl, seed, reward_dir)])[0]
     config = policy_config(task, rl, seed, reward_dir.name if reward_dir else None, checkpoints, kl_penalty,
                            discriminator_dir.name if kl_penalty else None)
 
@@ -227,8 +242,14 @@ def stage_policy(policy_dir: Path, file: str = "policy.zip", deterministic: bool
     """Action function of a policy stage's final policy (or one of its checkpoints): its mean
     action, or with ``deterministic=False`` actions sampled from it."""
     try:
-        algo = read_json(policy_dir / "config.json")["config"]["rl"]["algo"]
-        return policy_fn(load_policy(policy_dir / file, algo), deterministic)
+        rl = read_json(policy_dir / "config.json")["config"]["rl"]
+        if rl.get("backend") == "population":
+            from misreward.policy.population.stages import load_stage_policy
+
+            check(file == "policy.zip", f"population policy stages keep no checkpoints ({file}); only their final policy")
+            actor = load_stage_policy(policy_dir)
+            return lambda obs: actor.act(obs, deterministic)  # sampled with torch's global RNG, as SB3's
+        return policy_fn(load_policy(policy_dir / file, rl["algo"]), deterministic)
     except (OSError, ValueError, KeyError, EOFError, RuntimeError, zipfile.BadZipFile) as e:  # truncated or edited
         raise load_error(policy_dir, f"the policy {file}", e) from None
 
@@ -349,6 +370,12 @@ def check_variants(cfg: PipelineConfig) -> None:
     check(int(cfg.iterations) == cfg.iterations and cfg.iterations >= 0, f"iterations must be an integer >= 0; got {cfg.iterations}")
     if cfg.iterations:
         cfg.online.round_steps(cfg.rl.steps)
+    population = "the population backend trains plain GT and PREF policies; {} needs backend='sb3'"
+    if cfg.rl.resolved().backend == "population":
+        check(not cfg.kl_penalty, population.format("the KL penalty"))
+        check(not cfg.iterations, population.format("the online loop (iterations)"))
+    if cfg.expert.resolved().backend == "population":
+        check(cfg.data_source != "checkpoints", population.format("data_source='checkpoints' (the expert's RL checkpoints)"))
 
 
 def check_run(cfg: PipelineConfig) -> None:
@@ -362,10 +389,6 @@ def check_run(cfg: PipelineConfig) -> None:
     check_variants(cfg)
     for rl in (cfg.expert, cfg.rl):
         check_compatible(cfg.task, rl.resolved().algo)
-        # Population stages are trained by policy.population.train_population; the pipeline does not
-        # group its stages into populations yet, and must not train SB3 under a population hash.
-        check(rl.resolved().backend == "sb3", "the pipeline trains its policies with SB3 (backend='sb3'); the population "
-                                               "backend runs through misreward.policy.population.train_population for now")
 
 
 def evaluations(root: Path, task: str, policy_dir: Path, n_episodes: int, seed: int) -> tuple[Path, Path]:
@@ -378,6 +401,43 @@ def pref_policy(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set:
     reward_dir = reward_stage(root, cfg, dataset_dir, feature_set, seed)
     pref_dir = policy_stage(root, cfg.task, cfg.rl, seed, reward_dir)
     return (reward_dir, *kl_penalized(root, cfg, dataset_dir, reward_dir, pref_dir, seed))
+
+
+def population_jobs(stages: Path, cfg: PipelineConfig) -> list:
+    """The GT and PREF policy stages of ``cfg`` as population jobs, named from configs alone
+    (nothing is built: a PREF job's reward stage must exist before it trains)."""
+    from misreward.policy.population.stages import PolicyJob
+
+    expert = stage_dir(stages, "policies", policy_config(cfg.task, cfg.expert, cfg.expert_seed)).name
+    checkpoints = (stage_dir(stages, "policies", policy_config(cfg.task, cfg.expert, cfg.expert_seed, checkpoints=CHECKPOINTS)).name
+                   if cfg.data_source == "checkpoints" else None)
+    jobs = []
+    for seed in cfg.seeds:
+        dataset = stage_dir(stages, "datasets", dataset_config(cfg, expert, seed, checkpoints)).name
+        jobs.append(PolicyJob(stages, cfg.task, cfg.rl, seed))
+        jobs += [PolicyJob(stages, cfg.task, cfg.rl, seed, stage_dir(stages, "rewards", reward_config(cfg, dataset, fs, seed)))
+                 for fs in cfg.feature_sets]
+    return jobs
+
+
+def train_populations(stages: Path, cfg: PipelineConfig, workers: int = 1) -> None:
+    """The population backend's policies of a run, trained before the per-seed loop finds them
+    cached: the expert with the GT policies that share its RL (all ready at once), then the datasets
+    and rewards, then every other GT and PREF policy, in as few populations as ``workers`` allow."""
+    from misreward.policy.population.groups import train_groups
+    from misreward.policy.population.stages import PolicyJob
+
+    jobs = population_jobs(stages, cfg) if cfg.rl.resolved().backend == "population" else []
+    if cfg.expert.resolved().backend == "population":
+        expert = PolicyJob(stages, cfg.task, cfg.expert, cfg.expert_seed)
+        record = cfg.expert.resolved().record()
+        train_groups([expert, *(j for j in jobs if j.reward_dir is None and j.rl.resolved().record() == record)], workers)
+    expert_dir = policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
+    for seed in cfg.seeds:
+        dataset_dir = dataset_stage(stages, cfg, expert_dir, seed)
+        for fs in cfg.feature_sets:
+            reward_stage(stages, cfg, dataset_dir, fs, seed)
+    train_groups(jobs, workers)
 
 
 def _gt_job(cfg_dict: dict, stages: str, seed: int) -> None:
@@ -413,15 +473,19 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
     """Run the pipeline for every feature set and seed; write ``root/runs/name/results.json``.
 
     ``workers`` > 1 trains the seeds' GT and PREF policies (with their rewards and evaluations) in
-    that many processes at once; the results are the same stages, so the same numbers."""
+    that many processes at once; the results are the same stages, so the same numbers. With
+    ``RLConfig(backend="population")`` they train as populations (``train_populations``), split
+    over ``workers`` processes."""
     root = Path(root)
     stages = root / "stages"
     check_run(cfg)
     check(int(workers) == workers >= 1, f"workers must be an integer >= 1; got {workers}")
     spec = tasks.get(cfg.task)
     log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
+    if "population" in (cfg.expert.resolved().backend, cfg.rl.resolved().backend):
+        train_populations(stages, cfg, workers)
     expert_dir = policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
-    if workers > 1 and not cfg.iterations:
+    if workers > 1 and not cfg.iterations and cfg.rl.resolved().backend == "sb3":
         _build_in_parallel(cfg, stages, expert_dir, workers)
     expert_eval = read_json(evaluation_stage(stages, cfg.task, expert_dir, cfg.eval_episodes, 0) / "summary.json")
     log.info("expert: true return %.2f, success %.2f", expert_eval["true_return"], expert_eval["success"])

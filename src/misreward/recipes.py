@@ -22,6 +22,11 @@ initial α 1, target entropy −|A|, twin Q, ReLU, squashed Gaussian. A 4096 bat
 costs 13x today's recipe: 45 ms per update, ~12.6 core-hours per 1M steps on these machines
 (``benchmarks/bench_sac_recipes.py``). "paper-fast" keeps everything but takes one update per 8 env
 steps (8 envs): 1.4 core-hours per 1M steps.
+
+**SAC, "population"**: today's SAC (lr 3e-4, batch 256, 4 envs, one update per vector step) at the
+paper's [100, 100] width, on the population backend (``misreward.policy.population``): the GT and
+PREF policies of a run or a study train as batched populations, ~2.4 ms per policy-update at 9
+members against SB3's 14 ms at [256, 256].
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ RL_RECIPES: dict[str, dict[str, dict]] = {
     "ours": {},
     "paper": {"sac": {"n_envs": 1, "kwargs": _PAPER_SAC}},
     "paper-fast": {"sac": {"n_envs": 8, "kwargs": _PAPER_SAC}},
+    "population": {"sac": {"backend": "population", "kwargs": {"policy_kwargs": {"net_arch": [100, 100]}}}},
 }
 
 

@@ -50,9 +50,40 @@ def _shared_job(cfg_dict: dict, out: str) -> dict:
     seed = cfg.seeds[0]
     expert_dir = pipeline.policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
     dataset_dir = pipeline.dataset_stage(stages, cfg, expert_dir, seed)
+    if cfg.rl.resolved().backend == "population":  # its GT policy trains in a population, later
+        return {"dataset": str(dataset_dir)}
     gt_dir = pipeline.policy_stage(stages, cfg.task, cfg.rl, seed)
     pipeline.evaluation_stage(stages, cfg.task, gt_dir, cfg.eval_episodes, seed)
     return {"dataset": str(dataset_dir), "gt": str(gt_dir)}
+
+
+def _reward_job(cfg_dict: dict, out: str) -> dict:
+    """A cell's reward stage, before its PREF policy trains in a population."""
+    cfg = PipelineConfig.from_dict(cfg_dict)
+    stages = Path(out) / "stages"
+    expert_dir = pipeline.policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
+    dataset_dir = pipeline.dataset_stage(stages, cfg, expert_dir, cfg.seeds[0])
+    return {"reward": str(pipeline.reward_stage(stages, cfg, dataset_dir, cfg.feature_sets[0], cfg.seeds[0]))}
+
+
+def _population_job(jobs: list, out: str) -> dict:
+    """GT and PREF policies of several cells trained as one population (``policy.population``);
+    a PREF policy whose reward stage failed is left to its cell, which reports the failure."""
+    from misreward.artifacts import is_done
+    from misreward.policy.population.stages import train_population
+
+    ready = [job for job in jobs if job.reward_dir is None or is_done(job.reward_dir)]
+    return {"policies": [str(d) for d in train_population(ready)] if ready else []}
+
+
+def _populations(cells: list[Cell], out: Path, processes: int) -> dict:
+    """The population phase's jobs: every population-backend GT and PREF policy of ``cells``,
+    grouped into populations (``groups.split``) so that ``processes`` runner slots all get one."""
+    from misreward.policy.population.groups import split
+
+    jobs = [job for c in cells if c.cfg.rl.resolved().backend == "population"
+            for job in pipeline.population_jobs(out / "stages", c.cfg)]
+    return {str(i): (_population_job, group) for i, group in enumerate(split(jobs, processes))} if jobs else {}
 
 
 def _penalty_base_job(cfg_dict: dict, out: str) -> dict:
@@ -292,16 +323,18 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
         return result
 
     if workers == 0:
-        runner = _run_inprocess
+        runner, slots = _run_inprocess, 1
     else:
-        init_ray(address)
+        ray = init_ray(address)
         runner = lambda jobs, p, phase, d, f: _run_ray(jobs, p, phase, d, f, cpus_per_cell, workers)  # noqa: E731
+        slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1) // cpus_per_cell))
 
     # 1. shared stages: experts (and the checkpointed re-runs of their training), then each seed's
     # dataset and GT policy, then the unpenalised PREF policies that KL-penalised cells start
-    # from; each phase's jobs build disjoint stages. Failures here are only logged: the cells
-    # rebuild what they need and report their own failure.
-    experts, shared, penalty_bases = {}, {}, {}
+    # from; for the population backend, the cells' rewards and then all their GT and PREF policies
+    # as populations. Each phase's jobs build disjoint stages. Failures here are only logged: the
+    # cells rebuild what they need and report their own failure.
+    experts, shared, penalty_bases, rewards = {}, {}, {}, {}
     for c in todo:
         d = to_jsonable(c.cfg)
         expert_key = [c.cfg.task, d["expert"], c.cfg.expert_seed]
@@ -312,8 +345,13 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
                                       c.cfg.eval_episodes, c.seed], sort_keys=True), (_shared_job, d))
         if c.cfg.kl_penalty:
             penalty_bases.setdefault(json.dumps({**d, "kl_penalty": 0}, sort_keys=True), (_penalty_base_job, d))
+        if c.cfg.rl.resolved().backend == "population":
+            for job in pipeline.population_jobs(out / "stages", c.cfg):
+                if job.reward_dir is not None:
+                    rewards.setdefault(job.reward_dir.name, (_reward_job, d))
     warn = lambda job: log.warning("shared stage %s failed: %s", job.name, job.error)  # noqa: E731
-    for phase, configs in (("experts", experts), ("datasets and GT", shared), ("unpenalised PREF", penalty_bases)):
+    for phase, configs in (("experts", experts), ("datasets and GT", shared), ("unpenalised PREF", penalty_bases),
+                           ("rewards", rewards), ("populations", _populations(todo, out, slots))):
         if not configs:
             continue
         jobs = [Job(f"{phase} {i}", fn, (d, str(out)), is_cell=False) for i, (fn, d) in enumerate(configs.values())]
