@@ -1,6 +1,7 @@
 """Population SAC for real on Reacher at tiny sizes: members train exactly as they would alone, each
-on its own reward; stages land per member with their own hashes; a SIGKILLed run resumes every
-member from its last finished piece and ends with the policies of an unbroken run."""
+on its own reward. For SAC and PPO alike: stages land per member with their own hashes; a
+SIGKILLed run resumes every member from its last finished piece and ends with the policies of an
+unbroken run. (PPO's own tests: test_population_ppo.py.)"""
 
 import subprocess
 import sys
@@ -22,6 +23,9 @@ from misreward.studies.plan import Plan, PolicyPlan
 
 TINY = {"learning_starts": 100, "batch_size": 32, "policy_kwargs": {"net_arch": [16, 16]}}
 RL = RLConfig("sac", 600, 2, TINY, chunk_steps=200, backend="population")  # three pieces
+# PPO: rollouts of 25 x 2 envs, so pieces of 200 steps are whole rollouts; 50 = 3 x 16 + 2 (a short last minibatch)
+TINY_KWARGS = {"sac": TINY, "ppo": {"n_steps": 25, "batch_size": 16, "n_epochs": 2, "policy_kwargs": {"net_arch": [16, 16]}}}
+RLS = {algo: RLConfig(algo, 600, 2, kwargs, chunk_steps=200, backend="population") for algo, kwargs in TINY_KWARGS.items()}
 
 
 def _actor(population: Population, i: int) -> torch.Tensor:
@@ -47,20 +51,22 @@ def test_a_member_trains_as_it_would_alone_and_on_its_own_reward():
     assert [len(e) for e in episodes] == [8, 8, 8] and all(e[1] < 0 for e in episodes[2])  # logged returns are true ones
 
 
-@pytest.fixture(scope="module")
-def landed(tmp_path_factory):
-    root = tmp_path_factory.mktemp("population")
+@pytest.fixture(scope="module", params=["sac", "ppo"])
+def landed(request, tmp_path_factory):
+    rl = RLS[request.param]
+    root = tmp_path_factory.mktemp(f"population_{request.param}")
     reward = root / "rewards" / "r0"
     RewardModel(tasks.get("reacher").selected_columns("causal"), (8,)).save(reward)
-    jobs = [PolicyJob(root, "reacher", RL, 0), PolicyJob(root, "reacher", RL, 0, reward)]
+    jobs = [PolicyJob(root, "reacher", rl, 0), PolicyJob(root, "reacher", rl, 0, reward)]
     return root, jobs, train_population(jobs)
 
 
 def test_each_member_lands_as_its_own_policy_stage(landed):
     root, jobs, dirs = landed
-    assert [d.name for d in dirs] == [config_hash(pipeline.policy_config("reacher", RL, 0, r)) for r in (None, "r0")]
+    rl = jobs[0].rl
+    assert [d.name for d in dirs] == [config_hash(pipeline.policy_config("reacher", rl, 0, r)) for r in (None, "r0")]
     for d in dirs:
-        assert read_json(d / "config.json")["config"]["rl"]["backend"] == "population"
+        assert read_json(d / "config.json")["config"]["rl"] == {**rl.resolved().record(), "backend": "population"}
         metrics = read_json(d / "metrics.json")
         assert metrics["population"] == 2 and metrics["steps_per_second"] > 0 and metrics["curve"]
         assert [p["num_timesteps"] for p in read_json(d / "pieces" / "pieces.json")] == [200, 400, 600]
@@ -69,6 +75,7 @@ def test_each_member_lands_as_its_own_policy_stage(landed):
     det, stochastic = load_stage_policy(dirs[1]).policy_fns(seed=0)
     obs = np.zeros((5, 10), np.float32)
     assert det(obs).shape == (5, 2) and np.ptp(det(obs), axis=0).max() == 0 and np.ptp(stochastic(obs), axis=0).min() > 0
+    assert np.abs(stochastic(obs)).max() <= 1  # within Reacher's action bounds (SAC squashes, PPO clips)
     assert not np.allclose(det(obs), load_stage_policy(dirs[0]).policy_fns()[0](obs))
     assert train_population(jobs) == dirs  # cached: nothing trains again
 
@@ -80,16 +87,17 @@ def test_a_corrupt_population_policy_fails_in_one_line(landed, tmp_path):
 
 
 def test_a_sigkilled_population_resumes_every_member_from_its_last_piece(landed, tmp_path):
-    _, _, unbroken = landed
+    _, landed_jobs, unbroken = landed
+    rl = landed_jobs[0].rl
     root = tmp_path / "killed"
     reward = root / "rewards" / "r0"
     reward.mkdir(parents=True)
     for f in (unbroken[0].parent.parent / "rewards" / "r0").iterdir():
         (reward / f.name).write_bytes(f.read_bytes())
-    jobs = [PolicyJob(root, "reacher", RL, 0), PolicyJob(root, "reacher", RL, 0, reward)]
+    jobs = [PolicyJob(root, "reacher", rl, 0), PolicyJob(root, "reacher", rl, 0, reward)]
     code = (f"from pathlib import Path; from misreward.policy.algorithms import RLConfig; "
             f"from misreward.policy.population.stages import PolicyJob, train_population; "
-            f"rl = RLConfig('sac', 600, 2, {TINY!r}, 200, 'population'); r = Path({str(root)!r}); "
+            f"rl = RLConfig({rl.algo!r}, 600, 2, {rl.kwargs!r}, 200, 'population'); r = Path({str(root)!r}); "
             f"train_population([PolicyJob(r, 'reacher', rl, 0), PolicyJob(r, 'reacher', rl, 0, r / 'rewards' / 'r0')])")
     job = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.DEVNULL)
     second = jobs[1].pieces_dir / "piece_001.pt"
@@ -118,7 +126,8 @@ def test_default_backend_keeps_stage_hashes():
     ([PolicyJob("r", "reacher", RLConfig("sac", 600, 2, TINY), 0)], "trains RLConfig\\(backend='population'\\)"),
     ([PolicyJob("r", "reacher", RL, 0), PolicyJob("r", "reacher", RLConfig("sac", 900, 2, TINY, 200, "population"), 1)],
      "a population shares task and RL config"),
-    ([PolicyJob("r", "reacher", RLConfig("ppo", 600, backend="population"), 0)], "SAC only so far"),
+    ([PolicyJob("r", "reacher", RLConfig("ppo", 600, kwargs={"use_sde": True}, backend="population"), 0)],
+     "does not support PPO settings use_sde"),
     ([PolicyJob("r", "reacher", RLConfig("sac", 600, kwargs={"use_sde": True}, backend="population"), 0)],
      "does not support SAC settings use_sde"),
     ([PolicyJob("r", "reacher", RLConfig("sac", 600, backend="jax"), 0)], "unknown RL backend 'jax'"),
@@ -129,14 +138,15 @@ def test_bad_population_jobs_fail_in_one_line(jobs, message):
 
 
 def test_plan_prices_population_policies_at_the_population_speed_per_core(landed):
-    root, _, dirs = landed
-    todo = PolicyPlan("GT", "reacher", "sac", 6000, 0, root / "policies" / "todo", "population")
+    root, jobs, dirs = landed
+    algo = jobs[0].rl.algo
+    todo = PolicyPlan("GT", "reacher", algo, 6000, 0, root / "policies" / "todo", "population")
     lines = Plan(policies={"todo": todo, "sb3": replace(todo, backend="sb3")}).lines(root, workers=2)
     metrics = read_json(dirs[0] / "metrics.json")
     rate = metrics["steps_per_core_second"]
     assert rate == pytest.approx(2 * metrics["steps_per_second"])  # two policies shared the core
-    assert any(line.startswith("  reacher sac (population): 6,000 env steps left") and f"at {rate:,.0f} steps/s per core" in line
-               and "median of 2 finished population sac reacher policies here, in populations of 2" in line for line in lines)
-    assert any(line.startswith("  reacher sac: 6,000 env steps left, no finished sac reacher policy") for line in lines)
+    assert any(line.startswith(f"  reacher {algo} (population): 6,000 env steps left") and f"at {rate:,.0f} steps/s per core" in line
+               and f"median of 2 finished population {algo} reacher policies here, in populations of 2" in line for line in lines)
+    assert any(line.startswith(f"  reacher {algo}: 6,000 env steps left, no finished {algo} reacher policy") for line in lines)
     hours = 6000 / rate / 3600
     assert f"  ≈ {hours / 2:.1f} h on 2 cores (2 cells in parallel, one core and one torch thread each)" in lines

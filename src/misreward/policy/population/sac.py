@@ -11,20 +11,16 @@ and reward (the true one or a learned ``RewardFn``). The update follows SB3's SA
 from __future__ import annotations
 
 import math
-import pickle
-import time
-from dataclasses import dataclass, field, fields
-from pathlib import Path
+from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
-import gymnasium as gym
 import numpy as np
 import torch
 
-from misreward import tasks
-from misreward.errors import MisrewardError, check
-from misreward.policy.population.batched import BatchedMLP, rows, stacked_state
-from misreward.policy.wrappers import RewardFn
+from misreward.errors import check
+from misreward.policy.population.batched import BatchedMLP, PopulationAgent, rows
+from misreward.policy.population.common import (Member, MemberEnvs, MemberPolicy, box_space, check_integers, generator,
+                                                layer_widths, noise, split_kwargs)
 from misreward.threads import torch_threads
 
 LOG_STD_MIN, LOG_STD_MAX = -20, 2  # SB3's clamp
@@ -47,46 +43,22 @@ class SACSettings:
 
     @staticmethod
     def from_kwargs(kwargs: dict) -> "SACSettings":
-        kwargs = dict(kwargs)
-        policy_kwargs = kwargs.pop("policy_kwargs", {}) or {}
-        known = {f.name for f in fields(SACSettings)} - {"net_arch"}
-        unknown = sorted(set(kwargs) - known) + sorted(f"policy_kwargs.{k}" for k in set(policy_kwargs) - {"net_arch"})
-        check(not unknown, f"the population backend does not support SAC settings {', '.join(unknown)}; "
-                           f"drop them or use backend='sb3'")
-        arch = policy_kwargs.get("net_arch", (256, 256))
-        check(isinstance(arch, (list, tuple)) and all(int(h) == h > 0 for h in arch),
-              f"population SAC takes net_arch as one list of layer widths for actor and critics; got {arch!r}")
-        for k in ("train_freq", "gradient_steps", "batch_size", "buffer_size", "learning_starts"):
-            check(isinstance(kwargs.get(k, 1), int), f"SAC setting {k} must be an integer here; got {kwargs.get(k)!r}")
-        return SACSettings(**kwargs, net_arch=tuple(int(h) for h in arch))
+        kwargs, policy_kwargs = split_kwargs(SACSettings, "SAC", kwargs, {"net_arch"})
+        arch = layer_widths(policy_kwargs.get("net_arch", (256, 256)), "SAC (one list for actor and critics)")
+        check_integers(kwargs, ("train_freq", "gradient_steps", "batch_size", "buffer_size"), "SAC")
+        check(isinstance(kwargs.get("learning_starts", 0), int), f"SAC setting learning_starts must be an integer here; "
+                                                                f"got {kwargs.get('learning_starts')!r}")
+        return SACSettings(**kwargs, net_arch=arch)
 
 
-@dataclass
-class Member:
-    """One policy of the population: its seed and its reward (None: the environment's true reward)."""
-
-    seed: int
-    reward_fn: RewardFn | None = None
-    columns: np.ndarray | None = None  # the feature columns ``reward_fn`` reads
-
-
-def _generator(*key: int) -> torch.Generator:
-    return torch.Generator().manual_seed(int(np.random.SeedSequence(key).generate_state(1)[0]))
-
-
-def _noise(generators: Sequence[torch.Generator], shape: tuple[int, ...]) -> torch.Tensor:
-    """Standard normal noise with a population axis, each member's row from its own generator."""
-    return torch.stack([torch.randn(shape, generator=g) for g in generators])
-
-
-class PopulationSAC(torch.nn.Module):
+class PopulationSAC(PopulationAgent):
     """Actor (M=K), twin critics and their targets (M=2K: member k owns rows 2k, 2k+1) and the
     log entropy coefficients (K,), with one Adam each for actor, critics and coefficients."""
 
     def __init__(self, seeds: Sequence[int], obs_dim: int, act_dim: int, settings: SACSettings):
         super().__init__()
         self.k, self.act_dim, self.settings = len(seeds), act_dim, settings
-        gens = [_generator(s, 0) for s in seeds]
+        gens = [generator(s, 0) for s in seeds]
         self.actor = BatchedMLP([obs_dim, *settings.net_arch, 2 * act_dim], gens)  # mean and log std
         twins = [g for g in gens for _ in range(2)]
         self.critic = BatchedMLP([obs_dim + act_dim, *settings.net_arch, 1], twins)
@@ -120,12 +92,12 @@ class PopulationSAC(torch.nn.Module):
         """SB3's SAC step: entropy coefficient, critics, actor, then Polyak targets. Every loss is
         a sum over members of that member's mean loss, so each member's gradient is its own."""
         s, (_, b, _) = self.settings, batch["obs"].shape
-        pi, log_prob = self.sample(batch["obs"], _noise(generators, (b, self.act_dim)))
+        pi, log_prob = self.sample(batch["obs"], noise(generators, (b, self.act_dim)))
         alpha_loss = -(self.log_alpha[:, None] * (log_prob + self.target_entropy).detach()).mean(1).sum()
         self._step("alpha", alpha_loss)
         alpha = self.log_alpha.detach().exp()[:, None]
         with torch.no_grad():
-            next_pi, next_log_prob = self.sample(batch["next_obs"], _noise(generators, (b, self.act_dim)))
+            next_pi, next_log_prob = self.sample(batch["next_obs"], noise(generators, (b, self.act_dim)))
             next_q = self.q(self.critic_target, batch["next_obs"], next_pi).min(1).values - alpha * next_log_prob
             target = batch["reward"] + (1 - batch["done"]) * s.gamma * next_q
         q = self.q(self.critic, batch["obs"], batch["action"])
@@ -145,35 +117,11 @@ class PopulationSAC(torch.nn.Module):
 
     # -- a member's share of the state, for pieces and for its own stage ------------------------
     def _parts(self):
-        """(name, parameter, rows per member, optimizer) of every population tensor."""
         for prefix, module, r, opt in (("actor", self.actor, 1, "actor"), ("critic", self.critic, 2, "critic"),
                                        ("critic_target", self.critic_target, 2, None)):
             for name, p in module.named_parameters():
                 yield f"{prefix}.{name}", p, r, opt
         yield "log_alpha", self.log_alpha, 1, "alpha"
-
-    def member_state(self, i: int) -> dict[str, torch.Tensor]:
-        """Member ``i``'s weights, Adam moments and Adam step, as one flat dict of tensors."""
-        out = {}
-        for name, p, r, opt in self._parts():
-            state = {"": p.detach()}
-            if opt is not None and p in self.optimizers[opt].state:
-                adam = self.optimizers[opt].state[p]
-                state.update({".exp_avg": adam["exp_avg"], ".exp_avg_sq": adam["exp_avg_sq"]})
-                out[f"{opt}.step"] = adam["step"].clone()
-            out.update({name + k: v for k, v in rows(state, r * i, r * (i + 1)).items()})
-        return out
-
-    def load_members(self, states: Sequence[dict[str, torch.Tensor]]) -> None:
-        """The inverse of ``member_state`` over all members, in order."""
-        state = stacked_state([{k: v for k, v in s.items() if not k.endswith(".step")} for s in states])
-        with torch.no_grad():
-            for name, p, _, opt in self._parts():
-                p.copy_(state[name])
-                if opt is not None and f"{name}.exp_avg" in state:
-                    self.optimizers[opt].state[p] = {"step": states[0][f"{opt}.step"].clone(),
-                                                     "exp_avg": state[f"{name}.exp_avg"].clone(),
-                                                     "exp_avg_sq": state[f"{name}.exp_avg_sq"].clone()}
 
     def policy_record(self, i: int, low: np.ndarray, high: np.ndarray) -> dict:
         """What ``PolicyActor`` needs: member ``i``'s actor and the action bounds."""
@@ -213,17 +161,6 @@ class ReplayBuffer:
             value[:, :self.size] = np.stack([s[key] for s in states])
 
 
-def _merge_final(info: dict, key: str, n: int, dim: int) -> np.ndarray:
-    """``info[key]`` of every env's step, also of envs that just ended and were reset in the same
-    step (gymnasium's same-step autoreset moves their step's info to ``final_info``)."""
-    out = np.zeros((n, dim) if dim else n, np.float32)
-    for source in (info, info.get("final_info", {})):
-        if key in source:
-            mask = source[f"_{key}"]
-            out[mask] = source[key][mask]
-    return out
-
-
 @dataclass
 class Population:
     """The population's training state: agent, buffers, step counter, and finished episodes."""
@@ -238,12 +175,8 @@ class Population:
     buffer: ReplayBuffer = field(init=False)
 
     def __post_init__(self):
-        env = tasks.make(self.task)
-        space, self.obs_dim = env.action_space, int(np.prod(env.observation_space.shape))
-        env.close()
-        if not isinstance(space, gym.spaces.Box):
-            raise MisrewardError(f"SAC needs continuous actions but task {self.task} has {space}; use --algo ppo")
-        self.low, self.high, act_dim = space.low.astype(np.float32), space.high.astype(np.float32), space.shape[0]
+        self.obs_dim, self.low, self.high = box_space(self.task, "SAC")
+        act_dim = len(self.low)
         self.agent = PopulationSAC([m.seed for m in self.members], self.obs_dim, act_dim, self.settings)
         capacity = min(self.settings.buffer_size, self.total_steps + self.n_envs)
         self.buffer = ReplayBuffer(len(self.members), capacity, self.obs_dim, act_dim)
@@ -260,47 +193,27 @@ class Population:
 
     def _train(self, steps: int, piece: int, progress: Callable[[int], None] | None) -> list[list]:
         s, k, n = self.settings, len(self.members), self.n_envs
-        gens = [_generator(m.seed, piece, 1) for m in self.members]
+        gens = [generator(m.seed, piece, 1) for m in self.members]
         rngs = [np.random.default_rng([m.seed, piece, 2]) for m in self.members]
-        envs = gym.vector.SyncVectorEnv([lambda: tasks.make(self.task)] * (k * n), autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-        obs, _ = envs.reset(seed=[int(x) for m in self.members for x in np.random.SeedSequence([m.seed, piece, 3]).generate_state(n)])
-        true_return, episodes = np.zeros(k * n), [[] for _ in self.members]
-        dim = tasks.get(self.task).dim
+        envs = MemberEnvs(self.task, self.members, n, piece)
         for t in range(-(-steps // n)):
-            obs_t = torch.from_numpy(obs.astype(np.float32)).view(k, n, -1)
+            obs = envs.obs
             if self.num_timesteps < s.learning_starts:  # SB3: uniform random actions first
                 action = np.stack([rng.uniform(-1, 1, (n, len(self.low))) for rng in rngs]).astype(np.float32)
             else:
                 with torch.no_grad():
-                    action = self.agent.sample(obs_t, _noise(gens, (n, len(self.low))))[0].numpy()
-            env_action = self.low + (action.reshape(k * n, -1) + 1) / 2 * (self.high - self.low)
-            next_obs, reward, terminated, truncated, info = envs.step(env_action)
-            ended = terminated | truncated
-            real_next = next_obs.copy()
-            if ended.any():
-                real_next[ended] = np.stack(info["final_obs"][ended])
-            features = _merge_final(info, "features", k * n, dim)
-            rewards = reward.astype(np.float32).reshape(k, n)
-            for i, m in enumerate(self.members):
-                if m.reward_fn is not None:
-                    rewards[i] = m.reward_fn(features[i * n:(i + 1) * n][:, m.columns])
-            self.buffer.add(obs=obs_t.numpy(), next_obs=real_next.reshape(k, n, -1).astype(np.float32), action=action,
-                            reward=rewards, done=terminated.reshape(k, n).astype(np.float32))
-            obs = next_obs
+                    action = self.agent.sample(torch.from_numpy(obs), noise(gens, (n, len(self.low))))[0].numpy()
             self.num_timesteps += n
-            true_return += reward
-            if ended.any():
-                success = _merge_final(info, "is_success", k * n, 0)
-                for j in np.flatnonzero(ended):
-                    episodes[j // n].append([self.num_timesteps, float(true_return[j]), bool(success[j])])
-                true_return[ended] = 0
+            step = envs.step(self.low + (action + 1) / 2 * (self.high - self.low), self.num_timesteps)
+            self.buffer.add(obs=obs, next_obs=step.final_obs, action=action, reward=step.reward,
+                            done=step.terminated.astype(np.float32))
             if self.num_timesteps > s.learning_starts and (t + 1) % s.train_freq == 0:
                 for _ in range(s.gradient_steps):
                     self.agent.update(self.buffer.sample(rngs, s.batch_size), gens)
             if progress is not None:
                 progress(n)
         envs.close()
-        return episodes
+        return envs.episodes
 
     def member_state(self, i: int) -> dict:
         return {"agent": self.agent.member_state(i), "buffer": self.buffer.member_state(i), "num_timesteps": self.num_timesteps}
@@ -312,24 +225,10 @@ class Population:
 
 
 # -- a saved member as a policy ----------------------------------------------------------------
-class PolicyActor:
-    """A member's actor alone, on the CPU: batched observations in, env actions out."""
+class PolicyActor(MemberPolicy):
+    """A member's squashed-Gaussian actor: the tanh of the mean (deterministic) or of a sample."""
 
-    def __init__(self, record: dict):
-        check(record.get("format") == POLICY_FORMAT, f"not a population SAC policy (format {record.get('format')!r})")
-        self.net = BatchedMLP(record["sizes"], [torch.Generator()])
-        self.net.load_state_dict(record["actor"])
-        self.low, self.high = np.asarray(record["low"]), np.asarray(record["high"])
-        self.act_dim = len(self.low)
-
-    @staticmethod
-    def load(path: Path) -> "PolicyActor":
-        try:
-            return PolicyActor(torch.load(Path(path), weights_only=True))
-        except FileNotFoundError:
-            raise MisrewardError(f"no population policy at {path}; train the stage first") from None
-        except (RuntimeError, EOFError, KeyError, pickle.UnpicklingError) as e:
-            raise MisrewardError(f"corrupt population policy at {path} ({type(e).__name__}); delete its stage and retrain it") from None
+    FORMAT, ALGO = POLICY_FORMAT, "SAC"
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = True, generator: torch.Generator | None = None) -> np.ndarray:
@@ -337,8 +236,3 @@ class PolicyActor:
         mean, log_std = self.net(obs_t).split(self.act_dim, dim=-1)
         u = mean if deterministic else mean + log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp() * torch.randn(mean.shape, generator=generator)
         return (self.low + (torch.tanh(u[0]).numpy() + 1) / 2 * (self.high - self.low)).astype(np.float32)
-
-    def policy_fns(self, seed: int = 0) -> tuple[Callable[[np.ndarray], np.ndarray], Callable[[np.ndarray], np.ndarray]]:
-        """(deterministic, stochastic) action functions, batched over observations like ``policy_fn``."""
-        gen = torch.Generator().manual_seed(seed)
-        return (lambda obs: self.act(obs, True)), (lambda obs: self.act(obs, False, gen))

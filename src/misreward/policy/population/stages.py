@@ -3,9 +3,10 @@
 directory, with the config and hash ``pipeline.policy_stage`` would give it. The population is an
 execution detail: caching, pieces and resume work per member.
 
-While training, each member has its pieces folder beside its stage (``.HASH.pieces/``, like the SB3
-path): after every piece, ``piece_NNN.pt`` (its weights, Adam state and step count), its replay
-buffer ``replay_buffer_NNN.npz`` and ``pieces.json``. A rerun after a kill loads every member at
+SAC (``sac.py``) and PPO (``ppo.py``) populations land the same way. While training, each member has
+its pieces folder beside its stage (``.HASH.pieces/``, like the SB3 path): after every piece,
+``piece_NNN.pt`` (its weights, Adam state and step count), for SAC its replay buffer
+``replay_buffer_NNN.npz``, and ``pieces.json``. A rerun after a kill loads every member at
 the last piece all of them finished and goes on from there; pieces are deterministic in (seed,
 piece), so a member that had already saved the piece being redone keeps its file, and a resumed
 run ends with the policies of an unbroken one. A finished stage holds ``policy.pt`` (see
@@ -26,14 +27,17 @@ import torch
 
 from misreward import pipeline, tasks
 from misreward.artifacts import is_done, read_json, run_stage, stage_dir, write_json
-from misreward.errors import check
+from misreward.errors import MisrewardError, check
 from misreward.policy.algorithms import RLConfig
-from misreward.policy.population.sac import Member, PolicyActor, Population, SACSettings
+from misreward.policy.population import ppo, sac
+from misreward.policy.population.common import Member, MemberPolicy, load_record
 from misreward.progress import Progress
 from misreward.reward.model import RewardModel
 
 POLICY_FILE = "policy.pt"
 CURVE_POINTS = 10  # learning-curve points per piece
+SETTINGS = {"sac": sac.SACSettings, "ppo": ppo.PPOSettings}
+POLICIES: dict[str, type[MemberPolicy]] = {sac.POLICY_FORMAT: sac.PolicyActor, ppo.POLICY_FORMAT: ppo.GaussianActor}
 
 
 @dataclass
@@ -69,7 +73,6 @@ def train_population(jobs: list[PolicyJob], desc: str = "RL population") -> list
     check(len(jobs) > 0, "train_population needs at least one policy job")
     rl = jobs[0].rl.resolved()
     check(rl.backend == "population", f"train_population trains RLConfig(backend='population') stages; got backend={rl.backend!r}")
-    check(rl.algo == "sac", f"the population backend trains SAC only so far; use backend='sb3' for {rl.algo}")
     for job in jobs:
         check(job.task == jobs[0].task and job.rl.resolved().record() == rl.record(),
               f"a population shares task and RL config, but {job.task} {job.rl.resolved().record()} differs from "
@@ -77,16 +80,20 @@ def train_population(jobs: list[PolicyJob], desc: str = "RL population") -> list
     unique = list({job.directory: job for job in jobs}.values())
     todo = [job for job in unique if not is_done(job.directory)]
     if todo:
-        settings = SACSettings.from_kwargs(rl.kwargs)  # bad settings fail before any env starts
+        settings = SETTINGS[rl.algo].from_kwargs(rl.kwargs)  # bad settings fail before any env starts
         _train(todo, rl, settings, desc)
     for job in todo:
         _land(job, rl)
     return [job.directory for job in jobs]
 
 
-def load_stage_policy(policy_dir: Path) -> PolicyActor:
-    """A population stage's policy: ``.policy_fns()`` gives deterministic and stochastic actions."""
-    return PolicyActor.load(Path(policy_dir) / POLICY_FILE)
+def load_stage_policy(policy_dir: Path) -> MemberPolicy:
+    """A population stage's policy (SAC or PPO): ``.policy_fns()`` gives deterministic and stochastic actions."""
+    path = Path(policy_dir) / POLICY_FILE
+    record = load_record(path)
+    if record.get("format") not in POLICIES:
+        raise MisrewardError(f"{path} is no population policy (format {record.get('format')!r}); delete its stage and retrain it")
+    return POLICIES[record["format"]](record)
 
 
 def _piece(pieces_dir: Path, k: int) -> Path:
@@ -121,18 +128,27 @@ def _curve(episodes: list[list], start: int, end: int) -> list[list]:
     return out
 
 
-def _train(jobs: list[PolicyJob], rl: RLConfig, settings: SACSettings, desc: str) -> None:
+def _population(rl: RLConfig, settings, jobs: list[PolicyJob]):
+    members = [job.member() for job in jobs]
+    if rl.algo == "sac":  # the replay buffer is sized for the whole run, as SB3's never-full one
+        return sac.Population(jobs[0].task, settings, members, rl.n_envs, rl.steps)
+    return ppo.Population(jobs[0].task, settings, members, rl.n_envs)
+
+
+def _train(jobs: list[PolicyJob], rl: RLConfig, settings, desc: str) -> None:
     pieces = rl.pieces()
-    for job in jobs:
-        job.pieces_dir.mkdir(parents=True, exist_ok=True)
     records = [_finished(job.pieces_dir, len(pieces)) for job in jobs]
     start = min(len(r) for r in records)
     if start == len(pieces):  # killed after the last piece, before landing: nothing to train
         return
-    population = Population(jobs[0].task, settings, [job.member() for job in jobs], rl.n_envs, rl.steps)
+    population = _population(rl, settings, jobs)  # a task it cannot train fails here, before any folder
+    for job in jobs:
+        job.pieces_dir.mkdir(parents=True, exist_ok=True)
+    buffered = rl.algo == "sac"  # PPO's rollouts are used up within a piece: nothing else to carry
     if start:
         population.load_members([{**torch.load(_piece(job.pieces_dir, start - 1), weights_only=True),
-                                  "buffer": dict(np.load(_buffer(job.pieces_dir, start - 1)))} for job in jobs])
+                                  **({"buffer": dict(np.load(_buffer(job.pieces_dir, start - 1)))} if buffered else {})}
+                                 for job in jobs])
     bar = Progress(sum(pieces[start:]), f"{desc} ({len(jobs)} {rl.algo} policies, {jobs[0].task})", "step")
     for k in range(start, len(pieces)):
         began, first = time.time(), population.num_timesteps
@@ -142,9 +158,10 @@ def _train(jobs: list[PolicyJob], rl: RLConfig, settings: SACSettings, desc: str
             if len(records[i]) > k:  # saved before a kill: the same piece, keep its file
                 continue
             d, state = job.pieces_dir, population.member_state(i)
-            tmp = d / f".buffer_{k:03d}.tmp.npz"
-            np.savez(tmp, **state.pop("buffer"))
-            os.replace(tmp, _buffer(d, k))  # before its piece: no piece lacks its buffer
+            if buffered:
+                tmp = d / f".buffer_{k:03d}.tmp.npz"
+                np.savez(tmp, **state.pop("buffer"))
+                os.replace(tmp, _buffer(d, k))  # before its piece: no piece lacks its buffer
             state["policy"] = population.agent.policy_record(i, population.low, population.high)
             tmp = d / f".piece_{k:03d}.tmp.pt"
             torch.save(state, tmp)

@@ -1,0 +1,144 @@
+"""Population PPO for real at tiny sizes: a member trains exactly as it would alone (Feeding, the
+task PPO is for), its update is SB3's update on the same rollout, timeouts are bootstrapped and a
+learned reward replaces the true one, and settings mean what they mean in SB3.
+(Stages, pieces and the SIGKILL resume are tested for both algorithms in test_population.py.)"""
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.logger import configure
+
+from misreward.errors import MisrewardError
+from misreward.policy.algorithms import make_env
+from misreward.policy.population.common import Member
+from misreward.policy.population.ppo import GaussianActor, PPOSettings, Population, RolloutBuffer
+
+TINY = {"n_steps": 32, "batch_size": 16, "n_epochs": 2, "policy_kwargs": {"net_arch": [16, 16]}}
+
+
+def _state(population: Population, i: int) -> torch.Tensor:
+    return torch.cat([v.flatten() for v in population.agent.member_state(i).values()])
+
+
+def test_a_member_trains_as_it_would_alone():
+    settings = PPOSettings.from_kwargs(TINY)
+    alone = Population("feeding", settings, [Member(1)], 2)
+    alone.train(100)  # rounded up to whole rollouts of 32 x 2, as SB3's learn
+    seven = lambda features: np.full(len(features), 7.0, np.float32)  # noqa: E731
+    together = Population("feeding", settings, [Member(0), Member(1), Member(2, seven, np.arange(3))], 2)
+    together.train(100)
+    assert alone.num_timesteps == together.num_timesteps == 128
+    # Seed 1's weights, log std, Adam moments and step are its own, whoever trains beside it.
+    assert torch.allclose(_state(alone, 0), _state(together, 1), atol=1e-6)
+    assert not torch.allclose(_state(together, 0), _state(together, 1), atol=1e-3)
+    assert not torch.equal(together.agent.log_std[1], torch.zeros(7))  # it did train
+    rewards = together.buffer.data["reward"]
+    assert (rewards[:, 2] == 7).all() and (rewards[:, :2] != 7).all()  # no timeouts in 128 steps of Feeding
+
+
+def test_timeouts_are_bootstrapped_with_the_final_value_and_logged_returns_are_true_ones():
+    seven = lambda features: np.full(len(features), 7.0, np.float32)  # noqa: E731
+    pop = Population("reacher", PPOSettings.from_kwargs(TINY), [Member(0, seven, np.arange(3))], 2)
+    episodes = pop.train(128)  # two rollouts of 32 steps x 2 envs: the 50-step limit falls at step 17 of the second
+    rewards = pop.buffer.data["reward"][:, 0]
+    assert (rewards[np.arange(32) != 17] == 7).all()
+    assert (rewards[17] != 7).all() and np.abs(rewards[17] - 7).max() < 5  # + gamma * V(final obs), V small
+    assert np.array_equal(pop.buffer.data["episode_start"][:, 0, 0], (np.arange(32) == 18).astype(np.float32))
+    assert len(episodes[0]) == 2 and all(-100 < e[1] < 0 for e in episodes[0])  # Reacher's true returns
+
+
+def _copy_into_sb3(agent, policy) -> None:
+    """Member 0's weights into an SB3 ``ActorCriticPolicy`` (nn.Linear weights are (out, in))."""
+    linears = lambda seq: [m for m in seq if isinstance(m, torch.nn.Linear)]  # noqa: E731
+    with torch.no_grad():
+        for net, layers in ((agent.actor, linears(policy.mlp_extractor.policy_net) + [policy.action_net]),
+                            (agent.critic, linears(policy.mlp_extractor.value_net) + [policy.value_net])):
+            for w, b, layer in zip(net.weights, net.biases, layers):
+                layer.weight.copy_(w[0].T)
+                layer.bias.copy_(b[0, 0])
+        policy.log_std.copy_(agent.log_std[0])
+
+
+def test_updates_are_sb3s_updates_on_the_same_rollout(monkeypatch):
+    # The same rollout and minibatch order both ways, 3 epochs x 3 minibatches: GAE, normalised
+    # advantages, clipped surrogate, value loss, entropy bonus, gradient-norm clipping (the value
+    # loss of rewards ~10 keeps it active) and Adam (eps 1e-5) must all match SB3's.
+    kwargs = {"n_steps": 24, "batch_size": 16, "n_epochs": 3, "ent_coef": 0.05, "clip_range": 0.1, "gae_lambda": 0.9,
+              "learning_rate": 3e-3, "policy_kwargs": {"net_arch": {"pi": [16, 8], "vf": [12]}}}
+    pop = Population("reacher", PPOSettings.from_kwargs(kwargs), [Member(0)], 2)
+    model = PPO("MlpPolicy", make_env("reacher", 2, 0), seed=0, device="cpu", **kwargs)
+    model.set_logger(configure(None, []))
+    _copy_into_sb3(pop.agent, model.policy)
+    rng = np.random.default_rng(0)
+    buffer = RolloutBuffer(24, 1, 2, 10, 2)
+    obs, action = rng.normal(size=(24, 1, 2, 10)).astype(np.float32), rng.normal(size=(24, 1, 2, 2)).astype(np.float32)
+    with torch.no_grad():  # old log-probs near the current ones: some ratios clip, some do not
+        flat_obs, flat_action = torch.from_numpy(obs).reshape(1, 48, 10), torch.from_numpy(action).reshape(1, 48, 2)
+        log_prob = pop.agent.log_prob(pop.agent.actor(flat_obs), flat_action).numpy().reshape(24, 1, 2)
+    starts = (rng.random((24, 1, 2)) < 0.1).astype(np.float32)
+    buffer.add(slice(None), obs=obs, action=action, reward=rng.normal(0, 10, (24, 1, 2)).astype(np.float32),
+               episode_start=starts, value=rng.normal(size=(24, 1, 2)).astype(np.float32),
+               log_prob=log_prob + rng.normal(0, 0.1, log_prob.shape).astype(np.float32))
+    last_value, done = rng.normal(size=(1, 2)).astype(np.float32), np.array([[1.0, 0.0]], np.float32)
+    sb3 = model.rollout_buffer
+    for t in range(24):
+        d = {k: v[t, 0] for k, v in buffer.data.items()}
+        sb3.add(d["obs"], d["action"], d["reward"], d["episode_start"], torch.from_numpy(d["value"]), torch.from_numpy(d["log_prob"]))
+    sb3.compute_returns_and_advantage(torch.from_numpy(last_value[0]), done[0])
+    adv, returns = buffer.advantages(last_value, done, model.gamma, model.gae_lambda)
+    assert np.allclose(adv[:, 0], sb3.advantages, atol=1e-5) and np.allclose(returns[:, 0], sb3.returns, atol=1e-5)
+    order = rng.permutation(48)  # SB3 flattens env-major (env * n_steps + t), ours step-major (t * n_envs + env)
+    monkeypatch.setattr(np.random, "permutation", lambda n: order)
+    flat = buffer.flat(adv, returns)
+    ours = torch.from_numpy((order % 24) * 2 + order // 24)
+    norms = []
+    for _ in range(3):
+        for start in range(0, 48, 16):
+            pop.agent.update({k: v[:, ours[start:start + 16]] for k, v in flat.items()})
+            norms.append(float(torch.cat([p.grad.flatten() for p in pop.agent.parameters()]).norm()))
+    model.train()
+    assert min(norms) == pytest.approx(0.5, rel=1e-4)  # every step was clipped, to max_grad_norm
+    probe = rng.normal(size=(5, 10)).astype(np.float32)
+    actor = GaussianActor(pop.agent.policy_record(0, pop.low, pop.high))
+    assert np.allclose(actor.act(probe), model.policy.predict(probe, deterministic=True)[0], atol=1e-5)
+    assert np.allclose(pop.agent.log_std[0].detach(), model.policy.log_std.detach(), atol=1e-5)
+    with torch.no_grad():
+        sb3_value = model.policy.predict_values(torch.from_numpy(probe))[:, 0].numpy()
+        assert np.allclose(pop.agent.value(torch.from_numpy(probe)[None])[0].numpy(), sb3_value, atol=1e-5)
+
+
+def test_settings_follow_sb3s_names_and_defaults():
+    default = PPOSettings.from_kwargs({})
+    assert (default.n_steps, default.batch_size, default.n_epochs, default.clip_range, default.max_grad_norm) == (2048, 64, 10, 0.2, 0.5)
+    assert default.net_arch == ((64, 64), (64, 64))  # SB3's MlpPolicy default for PPO: separate nets
+    paper = PPOSettings.from_kwargs({"n_steps": 2400, "batch_size": 128, "n_epochs": 50, "gae_lambda": 0.95,
+                                     "learning_rate": 5e-5, "clip_range": 0.3, "policy_kwargs": {"net_arch": [100, 100]}})
+    assert paper.net_arch == ((100, 100), (100, 100)) and paper.learning_rate == 5e-5
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"target_kl": 0.01}, "does not support PPO settings target_kl"),
+    ({"policy_kwargs": {"ortho_init": False}}, "does not support PPO settings policy_kwargs.ortho_init"),
+    ({"n_steps": 0}, "n_steps must be a positive integer"),
+    ({"learning_rate": "lin_3e-4"}, "learning_rate must be a number"),
+    ({"policy_kwargs": {"net_arch": {"pi": [8], "qf": [8]}}}, "takes keys pi and vf"),
+    ({"batch_size": 1}, "batch_size must be > 1 with normalize_advantage"),
+])
+def test_bad_ppo_settings_fail_in_one_line(kwargs, message):
+    with pytest.raises(MisrewardError, match=message):
+        PPOSettings.from_kwargs(kwargs)
+
+
+def test_a_saved_member_acts_with_its_mean_or_clipped_samples():
+    pop = Population("reacher", PPOSettings.from_kwargs({**TINY, "policy_kwargs": {"net_arch": [8], "log_std_init": 1.0}}),
+                     [Member(0)], 2)
+    actor = GaussianActor(pop.agent.policy_record(0, pop.low, pop.high))
+    obs = np.random.default_rng(0).normal(size=(200, 10)).astype(np.float32)
+    with torch.no_grad():
+        mean = pop.agent.actor(torch.from_numpy(obs)[None])[0].numpy()
+    det, stochastic = actor.policy_fns(seed=0)
+    assert np.allclose(det(obs), np.clip(mean, -1, 1))
+    sampled = stochastic(obs)  # std e^1: most samples fall outside [-1, 1] and are clipped
+    assert sampled.min() == -1 and sampled.max() == 1 and 0.3 < np.mean(np.abs(sampled) == 1) < 0.9
+    assert np.array_equal(actor.policy_fns(seed=0)[1](obs), sampled)  # seeded
