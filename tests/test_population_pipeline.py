@@ -89,11 +89,21 @@ def test_two_workers_train_the_same_members(population_run, tmp_path):
 
 
 def test_population_variants_the_backend_cannot_train_fail_in_one_line(tmp_path):
-    for kw, match in (({"kl_penalty": 1.0}, "the KL penalty needs backend='sb3'"),
-                      ({"iterations": 1}, "the online loop"),
+    for kw, match in (({"iterations": 1}, "the online loop"),
                       ({"data_source": "checkpoints"}, "data_source='checkpoints'")):
         with pytest.raises(MisrewardError, match=match):
             pipeline.run(pipeline.preset("quick", **{**TINY, **kw}), tmp_path)
+
+
+def test_a_kl_penalised_run_trains_on_the_backend(population_run, tmp_path):
+    root, results = population_run
+    cfg = pipeline.preset("quick", **{**TINY, "seeds": (0,), "feature_sets": ("full",), "kl_penalty": 1.0,
+                                          "eval_episodes": 8})  # the discriminator splits its rollouts in three
+    row = pipeline.run(cfg, root, "pop-kl")["rows"][0]
+    config = read_json(f"{row['stages']['pref']}/config.json")["config"]
+    assert config["kl_penalty"] == 1.0 and config["rl"]["backend"] == "population"
+    assert config["discriminator"] == pipeline.Path(row["stages"]["discriminator"]).name
+    assert row["objective_pref"] != row["learned_pref"]  # r̂ − λ·logit_D, not r̂
 
 
 def test_recipe_presets_put_the_runs_on_the_population_backend():

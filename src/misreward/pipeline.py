@@ -209,9 +209,9 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
     if rl.backend == "population":  # a population of one; runs group theirs first (train_populations)
         from misreward.policy.population.stages import PolicyJob, train_population
 
-        check(not checkpoints and not kl_penalty, "the population backend trains plain GT and PREF policies; "
-                                                  "checkpoints and the KL penalty need backend='sb3'")
-        return train_population([PolicyJob(root, task, rl, seed, reward_dir)])[0]
+        check(not checkpoints, "the population backend keeps no RL checkpoints; the T-REX data source needs an "
+                               "expert with backend='sb3'")
+        return train_population([PolicyJob(root, task, rl, seed, reward_dir, kl_penalty, discriminator_dir)])[0]
     config = policy_config(task, rl, seed, reward_dir.name if reward_dir else None, checkpoints, kl_penalty,
                            discriminator_dir.name if kl_penalty else None)
 
@@ -370,10 +370,9 @@ def check_variants(cfg: PipelineConfig) -> None:
     check(int(cfg.iterations) == cfg.iterations and cfg.iterations >= 0, f"iterations must be an integer >= 0; got {cfg.iterations}")
     if cfg.iterations:
         cfg.online.round_steps(cfg.rl.steps)
-    population = "the population backend trains plain GT and PREF policies; {} needs backend='sb3'"
+    population = "the population backend trains GT and PREF policies from scratch; {} needs backend='sb3'"
     if cfg.rl.resolved().backend == "population":
-        check(not cfg.kl_penalty, population.format("the KL penalty"))
-        check(not cfg.iterations, population.format("the online loop (iterations)"))
+        check(not cfg.iterations, population.format("the online loop (iterations), which fine-tunes a policy,"))
     if cfg.expert.resolved().backend == "population":
         check(cfg.data_source != "checkpoints", population.format("data_source='checkpoints' (the expert's RL checkpoints)"))
 

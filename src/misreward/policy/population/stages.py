@@ -42,16 +42,20 @@ POLICIES: dict[str, type[MemberPolicy]] = {sac.POLICY_FORMAT: sac.PolicyActor, p
 
 @dataclass
 class PolicyJob:
-    """One policy stage to train: ``pipeline.policy_stage``'s arguments (no checkpoints or KL penalty)."""
+    """One policy stage to train: ``pipeline.policy_stage``'s arguments (no checkpoints)."""
 
     root: Path  # the stages root, as for ``policy_stage``
     task: str
     rl: RLConfig
     seed: int
     reward_dir: Path | None = None  # a reward stage (PREF); None: the true reward (GT)
+    kl_penalty: float = 0.0  # λ > 0: PREF on r̂ − λ·logit of ``discriminator_dir``'s discriminator
+    discriminator_dir: Path | None = None
 
     def config(self) -> dict:
-        return pipeline.policy_config(self.task, self.rl, self.seed, self.reward_dir.name if self.reward_dir else None)
+        return pipeline.policy_config(self.task, self.rl, self.seed, self.reward_dir.name if self.reward_dir else None,
+                                      kl_penalty=self.kl_penalty,
+                                      discriminator=self.discriminator_dir.name if self.kl_penalty else None)
 
     @property
     def directory(self) -> Path:
@@ -64,8 +68,15 @@ class PolicyJob:
     def member(self) -> Member:
         if self.reward_dir is None:
             return Member(self.seed)
-        model = RewardModel.load(self.reward_dir)
-        return Member(self.seed, model.predict, tasks.get(self.task).resolve(model.feature_names))
+        model, spec = RewardModel.load(self.reward_dir), tasks.get(self.task)
+        columns = spec.resolve(model.feature_names)
+        if self.kl_penalty:  # the discriminator reads every feature column
+            from misreward.diagnostics.kl import Discriminator
+            from misreward.policy.kl_penalty import PenalizedReward
+
+            penalized = PenalizedReward(model, columns, Discriminator.load(self.discriminator_dir), self.kl_penalty)
+            return Member(self.seed, penalized, np.arange(spec.dim))
+        return Member(self.seed, model.predict, columns)
 
 
 def train_population(jobs: list[PolicyJob], desc: str = "RL population") -> list[Path]:
