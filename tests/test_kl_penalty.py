@@ -15,7 +15,9 @@ from misreward.errors import MisrewardError
 from misreward.evaluation.policy_eval import learned_returns
 from misreward.policy.algorithms import RLConfig, make_env
 from misreward.policy.kl_penalty import PenalizedReward
-from misreward.reports.html import Media, study_figure, study_summary
+from misreward.reports.html import Media
+from misreward.reports.study_report import study_figure, study_summary
+from misreward.reward import discriminator
 from misreward.reward.model import RewardModel
 from misreward.reward.train import RewardConfig
 from misreward.studies import STUDIES, build_cells, load_results, run_study
@@ -48,6 +50,7 @@ def test_discriminator_is_returned_saved_and_used_by_symmetric_kl(tmp_path):
     np.testing.assert_array_equal(Discriminator.load(tmp_path).logit(y), disc.logit(y))
     with pytest.raises(MisrewardError, match="no discriminator"):
         Discriminator.load(tmp_path / "nowhere")
+    assert Discriminator is discriminator.Discriminator  # a model under reward/, still importable from diagnostics.kl
 
 
 def test_penalized_policy_stages(penalized):
@@ -107,7 +110,8 @@ def test_klpenalty_study_runs_end_to_end_with_its_figure(penalized, tmp_path):
     assert df.loc[0.0, "objective_pref"] == df.loc[0.0, "learned_pref"] != df.loc[1.0, "objective_pref"]
     assert json.loads(df.loc[1.0, "stages"])["pref"] == row["stages"]["pref"]  # the cell reused the run's stages
     files = study_figure(study_summary(load_results(root, "klpenalty")), "sensitivity", "klpenalty", Media(tmp_path))
-    assert files == ["study_klpenalty_sensitivity.png"] and (tmp_path / "media" / files[0]).stat().st_size > 5000
+    assert [f.src for f in files] == ["study_klpenalty_sensitivity.png"]
+    assert (tmp_path / "media" / files[0].src).stat().st_size > 5000
 
 
 @pytest.mark.parametrize("lam", [-1.0, float("nan"), float("inf")])

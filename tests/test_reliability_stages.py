@@ -83,6 +83,24 @@ def test_modes_follow_the_umask_for_every_file_a_stage_writes(tmp_path):
     assert set(modes.values()) == {0o750, 0o640}, modes
 
 
+def test_atomic_file_replaces_whole_or_not_at_all_with_the_umask_mode(tmp_path):
+    path = tmp_path / "sub" / "x.json"
+    artifacts.write_json(path, {"a": 1})
+    with pytest.raises(RuntimeError):
+        with artifacts.atomic_file(path) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("killed mid-write")
+    assert json.loads(path.read_text()) == {"a": 1} and [p.name for p in path.parent.iterdir()] == ["x.json"]
+    old = os.umask(0o027)
+    try:
+        with artifacts.atomic_file(tmp_path / "d" / "model.zip", suffix=".tmp.zip") as tmp:
+            assert tmp.name.startswith(".model.zip.") and tmp.name.endswith(".tmp.zip")
+            tmp.write_bytes(b"zip")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "d" / "model.zip").stat().st_mode) == 0o640
+
+
 def test_a_reward_model_that_fails_to_load_in_a_stage_is_moved_aside_and_rebuilt(tmp_path):
     builds = []
 

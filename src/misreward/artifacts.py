@@ -75,20 +75,30 @@ def set_modes(path: Path) -> None:
                     os.chmod(os.path.join(top, f), 0o666 & ~mask)
 
 
-def write_json(path: Path, data: Any) -> None:
-    """Write JSON atomically (temp file + rename), so readers never see half a file."""
+@contextmanager
+def atomic_file(path: Path, suffix: str = ".tmp") -> Iterator[Path]:
+    """Yield a temporary path beside ``path`` to write; once the block ends without error it gets
+    the umask's mode and is renamed over ``path`` (so readers never see half a file), else it is
+    deleted. ``suffix`` is the temporary name's ending, for writers that append their own
+    (SB3 ``.zip``, ``np.savez`` ``.npz``); the default ``.tmp`` matches no reader's glob."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(to_jsonable(data), f, indent=2, sort_keys=False)
-            f.write("\n")
+        yield Path(tmp)
         set_modes(Path(tmp))
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write JSON atomically, so readers never see half a file."""
+    with atomic_file(path) as tmp, open(tmp, "w") as f:
+        json.dump(to_jsonable(data), f, indent=2, sort_keys=False)
+        f.write("\n")
 
 
 def read_json(path: Path) -> Any:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import logging
 import os
 import sys
@@ -25,12 +24,6 @@ COMMAND_MODULES = [
     "misreward.reports.commands",
     "misreward.evaluation.check",
 ]
-
-
-def print_json(data) -> None:
-    from misreward.artifacts import to_jsonable
-
-    print(json.dumps(to_jsonable(data), indent=2))
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -8,8 +8,6 @@ everything (format, version, shapes, index ranges, label values) and raises a on
 
 from __future__ import annotations
 
-import os
-import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -17,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from misreward.artifacts import atomic_dir, set_modes
+from misreward.artifacts import atomic_dir, atomic_file
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError, check
 
@@ -110,24 +108,16 @@ def save(dataset: PreferenceDataset, path: Path | str) -> Path:
     dataset.validate()
     path = Path(path)
     check(not path.is_dir(), f"{path} is a directory; give a file name for the dataset (e.g. {path / 'prefs.npz'})")
-    path.parent.mkdir(parents=True, exist_ok=True)
     tr = dataset.trajectories
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        # A file object, not a name: np.savez would append '.npz' to names without it.
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(
-                f, format=np.array(FORMAT), version=np.array(VERSION, np.int64),
-                features=tr.features, rewards=tr.rewards, lengths=tr.lengths, source=tr.source, success=tr.success,
-                columns=np.array(tr.columns, dtype=str), tags=np.array(tr.tags, dtype=str),
-                split=dataset.split, origin=dataset.origin, offset=dataset.offset,
-                pairs=dataset.pairs, labels=dataset.labels, teacher=np.array(dataset.teacher),
-                seed=np.array(dataset.seed, np.int64), n_skipped=np.array(dataset.n_skipped, np.int64))
-        set_modes(Path(tmp))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    # A file object, not a name: np.savez would append '.npz' to names without it.
+    with atomic_file(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(
+            f, format=np.array(FORMAT), version=np.array(VERSION, np.int64),
+            features=tr.features, rewards=tr.rewards, lengths=tr.lengths, source=tr.source, success=tr.success,
+            columns=np.array(tr.columns, dtype=str), tags=np.array(tr.tags, dtype=str),
+            split=dataset.split, origin=dataset.origin, offset=dataset.offset,
+            pairs=dataset.pairs, labels=dataset.labels, teacher=np.array(dataset.teacher),
+            seed=np.array(dataset.seed, np.int64), n_skipped=np.array(dataset.n_skipped, np.int64))
     return path
 
 

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from misreward.artifacts import is_done, load_error
+from misreward.artifacts import atomic_file, is_done, load_error
 from misreward.errors import MisrewardError, check
 
 
@@ -78,12 +76,9 @@ class Trajectories:
                             np.concatenate([p.lengths for p in parts]))
 
     def save(self, path: Path) -> None:
-        path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
-        os.close(fd)
-        np.savez_compressed(tmp, features=self.features, rewards=self.rewards, columns=np.array(self.columns),
-                            tags=np.array(self.tags), source=self.source, success=self.success, lengths=self.lengths)
-        os.replace(tmp, path)
+        with atomic_file(path, suffix=".tmp.npz") as tmp:  # np.savez appends .npz to other names
+            np.savez_compressed(tmp, features=self.features, rewards=self.rewards, columns=np.array(self.columns),
+                                tags=np.array(self.tags), source=self.source, success=self.success, lengths=self.lengths)
 
     @staticmethod
     def load(path: Path) -> "Trajectories":

@@ -6,11 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from misreward.errors import check
+from misreward.output import print_json
 from misreward.validation import check_value
 
 
 def _diagnose(args) -> None:
-    from misreward.cli import print_json
     from misreward.diagnostics.run import diagnose_run
 
     check_value("seed", args.seed)
@@ -67,7 +67,6 @@ def stage_dataset(reward_dir: Path) -> Path | None:
 
 
 def _probe(args) -> None:
-    from misreward.cli import print_json
     from misreward.data.trajectories import Trajectories
     from misreward.diagnostics.behaviours import behaviour_figure, behaviour_probe, behaviour_table
     from misreward.reward.model import RewardModel

@@ -11,26 +11,24 @@ and the symmetric KL is their sum. Samples are split train / validation (early s
 validation loss) / test (the estimates and the accuracy), by trajectory when given (N, T, D) arrays,
 so correlated steps of one episode never straddle the split.
 
-``fit_discriminator`` returns the trained ``Discriminator`` too: the KL-penalty variant of PREF
-(``policy.kl_penalty``) subtracts λ times its logit from the learned reward.
+``fit_discriminator`` returns the trained ``Discriminator`` (``reward.discriminator``, importable
+from here as before) too: the KL-penalty variant of PREF (``policy.kl_penalty``) subtracts λ times
+its logit from the learned reward.
 """
 
 from __future__ import annotations
 
-import os
-import pickle
-import tempfile
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+import torch
+from torch import nn
 
 from misreward.diagnostics._util import as_finite, valid_steps
-from misreward.errors import MisrewardError, check
+from misreward.errors import check
+from misreward.reward.discriminator import Discriminator
 from misreward.threads import torch_threads
-
-DISCRIMINATOR_FILE = "discriminator.pt"
 
 
 @dataclass
@@ -64,63 +62,6 @@ def _split(x: np.ndarray, lengths, fractions, rng) -> list[np.ndarray]:
     return parts
 
 
-class Discriminator:
-    """A trained classifier of q's samples (1) vs p's (0) on raw features: ``logit(x)`` ≈ log q(x)/p(x).
-
-    Inputs are standardised by the training data's statistics, kept with the network so it is
-    used (and saved, ``save`` / ``load``) on raw features, like ``RewardModel``."""
-
-    def __init__(self, dim: int, hidden: Sequence[int] = (128, 128, 128), mean=None, std=None):
-        import torch
-        from torch import nn
-
-        self.dim, self.hidden = int(dim), [int(h) for h in hidden]
-        layers, d = [], self.dim
-        for h in self.hidden:
-            layers += [nn.Linear(d, h), nn.ReLU()]
-            d = h
-        self.net = nn.Sequential(*layers, nn.Linear(d, 1))
-        self.mean = np.zeros(dim) if mean is None else np.asarray(mean, dtype=np.float64)
-        self.std = np.ones(dim) if std is None else np.asarray(std, dtype=np.float64)
-        self._torch = torch
-
-    def tensor(self, x: np.ndarray):
-        return self._torch.as_tensor((np.asarray(x, dtype=np.float64) - self.mean) / self.std, dtype=self._torch.float32)
-
-    def logit(self, x: np.ndarray) -> np.ndarray:
-        """Estimated log q/p of raw features (..., D) -> (...), as float64."""
-        x = np.asarray(x)
-        check(x.shape[-1] == self.dim, f"the discriminator takes {self.dim} feature columns; got {x.shape[-1]}")
-        with torch_threads(1), self._torch.no_grad():
-            return self.net(self.tensor(x.reshape(-1, self.dim))).squeeze(-1).double().numpy().reshape(x.shape[:-1])
-
-    def save(self, directory: Path) -> None:
-        """``discriminator.pt`` (weights and input statistics) in ``directory``, written atomically."""
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=directory, suffix=".pt")
-        os.close(fd)
-        self._torch.save({"dim": self.dim, "hidden": self.hidden, "mean": self.mean.tolist(), "std": self.std.tolist(),
-                          "state": self.net.state_dict()}, tmp)
-        os.replace(tmp, directory / DISCRIMINATOR_FILE)
-
-    @staticmethod
-    def load(directory: Path) -> "Discriminator":
-        import torch
-
-        path = Path(directory) / DISCRIMINATOR_FILE
-        try:
-            d = torch.load(path, weights_only=True)
-            disc = Discriminator(d["dim"], d["hidden"], d["mean"], d["std"])
-            disc.net.load_state_dict(d["state"])
-        except FileNotFoundError:
-            raise MisrewardError(f"no discriminator in {directory}; expected {DISCRIMINATOR_FILE}") from None
-        except (KeyError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
-            raise MisrewardError(f"corrupt discriminator in {path} ({type(e).__name__}); delete its stage to retrain") from None
-        disc.net.eval()
-        return disc
-
-
 def symmetric_kl(*args, **kwargs) -> KLResult:
     """Discriminator estimate of D_KL(p‖q) + D_KL(q‖p) from samples (n, D) or trajectories (N, T, D);
     see ``fit_discriminator`` for the options."""
@@ -141,9 +82,6 @@ def _fit_discriminator(samples_p, samples_q, lengths_p=None, lengths_q=None, hid
     ``batch_size``: the MLP and Adam. Training stops after ``patience`` epochs without a lower
     validation loss and keeps the best weights. ``split``: train and validation fractions (the rest
     is the test set the estimates use)."""
-    import torch
-    from torch import nn
-
     p = as_finite(samples_p, "samples_p", ndim=(2, 3))
     q = as_finite(samples_q, "samples_q", ndim=(2, 3))
     check(p.shape[-1] == q.shape[-1], f"samples_p and samples_q must have the same feature width; got {p.shape[-1]} and {q.shape[-1]}")

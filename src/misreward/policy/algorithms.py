@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -15,7 +14,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from misreward import tasks
-from misreward.artifacts import write_json
+from misreward.artifacts import atomic_file, write_json
 from misreward.errors import MisrewardError, check
 from misreward.policy.wrappers import LearnedRewardVecEnv, RewardFn
 from misreward.progress import Progress
@@ -201,15 +200,13 @@ def _train_in_pieces(task, config: RLConfig, seed, out_dir: Path, reward_fn, col
             model = finetune_policy(_piece_file(pieces_dir, k - 1), task, piece, seed, out_dir, reward_fn, columns,
                                     desc=label, replay_buffer=previous if previous.exists() else None)
         if getattr(model, "replay_buffer", None) is not None:  # written before its piece: no piece lacks its buffer
-            tmp = pieces_dir / f".buffer_{k:03d}.tmp.pkl"
-            model.save_replay_buffer(tmp)
-            os.replace(tmp, _buffer_file(pieces_dir, k))
-        tmp = pieces_dir / f".piece_{k:03d}.tmp.zip"
-        model.save(tmp)
-        # The record goes first, so every piece file has one; a record without its file is redone.
-        done.append({"steps": pieces[k], "num_timesteps": int(model.num_timesteps), "seconds": time.time() - start})
-        write_json(log, done)
-        os.replace(tmp, _piece_file(pieces_dir, k))
+            with atomic_file(_buffer_file(pieces_dir, k), suffix=".tmp.pkl") as tmp:  # SB3 appends .pkl / .zip
+                model.save_replay_buffer(tmp)
+        with atomic_file(_piece_file(pieces_dir, k), suffix=".tmp.zip") as tmp:
+            model.save(tmp)
+            # The record goes first, so every piece file has one; a record without its file is redone.
+            done.append({"steps": pieces[k], "num_timesteps": int(model.num_timesteps), "seconds": time.time() - start})
+            write_json(log, done)
         _buffer_file(pieces_dir, k - 1).unlink(missing_ok=True)
     _buffer_file(pieces_dir, len(pieces) - 1).unlink(missing_ok=True)  # only a next piece would need it
     model = load_policy(_piece_file(pieces_dir, len(pieces) - 1), config.algo)

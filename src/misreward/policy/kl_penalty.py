@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from misreward.diagnostics.kl import Discriminator
+from misreward.reward.discriminator import Discriminator
 from misreward.reward.model import RewardModel
 
 

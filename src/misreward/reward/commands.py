@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from misreward.errors import MisrewardError, check
+from misreward.output import print_json
 from misreward.reward.arrays import eval_on_arrays, load_array, read_feature_names, train_on_arrays
 from misreward.reward.train import SAMPLERS, RewardConfig
 from misreward.validation import check_fields, check_value
@@ -48,8 +49,6 @@ def reward_config(args) -> RewardConfig:
 
 
 def _train(args) -> None:
-    from misreward.cli import print_json
-
     config = reward_config(args)  # every setting before reading any data
     check_value("seed", args.seed)
     check_value("val_frac", args.val_frac)
@@ -60,8 +59,6 @@ def _train(args) -> None:
 
 
 def _eval(args) -> None:
-    from misreward.cli import print_json
-
     print_json(eval_on_arrays(args.model, load_array(args.features, "features"), load_array(args.rewards, "rewards")))
 
 

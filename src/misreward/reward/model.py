@@ -7,9 +7,7 @@ training data's mean and standard deviation, stored in the model so it works on 
 from __future__ import annotations
 
 import json
-import os
 import pickle
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -17,7 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from misreward.artifacts import is_done, load_error, set_modes, write_json
+from misreward.artifacts import atomic_file, is_done, load_error, write_json
 from misreward.errors import MisrewardError, check
 
 MODEL_FILE, META_FILE = "reward_model.pt", "reward_model.json"
@@ -75,19 +73,11 @@ class RewardModel(nn.Module):
         """Write the weights and their metadata into ``directory`` (each file atomically). To replace
         a whole model directory at once, write into ``artifacts.atomic_dir`` (as ``reward train`` does)."""
         directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
         meta = {"format": "misreward.reward_model", "version": 1,
                 "feature_names": self.feature_names, "hidden": self.hidden,
                 **({} if self.output_bias else {"output_bias": False})}  # older files lack it: bias
-        fd, tmp = tempfile.mkstemp(dir=directory, suffix=".pt")
-        os.close(fd)
-        try:
+        with atomic_file(directory / MODEL_FILE) as tmp:
             torch.save(self.state_dict(), tmp)
-            set_modes(Path(tmp))
-            os.replace(tmp, directory / MODEL_FILE)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
         write_json(directory / META_FILE, meta)
 
     @staticmethod

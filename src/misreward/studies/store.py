@@ -6,13 +6,11 @@ never leaves a half-written row. ``load_results(out)`` reads them all as one pan
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import pandas as pd
 
-from misreward.artifacts import read_json, set_modes, write_json
+from misreward.artifacts import atomic_file, read_json, write_json
 from misreward.errors import MisrewardError, check
 from misreward.studies.aggregate import summarize
 
@@ -47,16 +45,8 @@ def is_finished(out, study: str, key: str) -> bool:
 def write_row(out, study: str, key: str, row: dict) -> Path:
     """Write one cell's row atomically; clears an earlier failure record of the cell."""
     path = cell_path(out, study, key)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_file(path) as tmp:
         pd.DataFrame([row]).to_parquet(tmp, index=False)
-        set_modes(Path(tmp))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
     failure_path(out, study, key).unlink(missing_ok=True)
     return path
 

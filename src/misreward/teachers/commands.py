@@ -11,6 +11,7 @@ from misreward.data import dataset_file
 from misreward.data.segments import MODES
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError, check
+from misreward.output import print_json
 from misreward.reward.arrays import load_array
 from misreward.teachers.datasets import label_dataset, random_split, read_trajectories
 from misreward.teachers.spec import EXAMPLE
@@ -62,8 +63,6 @@ def _inputs(args):
 
 
 def _label(args) -> None:
-    from misreward.cli import print_json
-
     # every setting before reading any data
     check_value("seed", args.seed)
     for flag, frac in (("--val-frac", args.val_frac), ("--test-frac", args.test_frac)):
