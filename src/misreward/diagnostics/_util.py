@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-
 import numpy as np
+from scipy import stats
 
 from misreward.errors import MisrewardError, check
 
@@ -53,18 +53,10 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float:
     return float((a * b).sum() / den) if den > 0 else 0.0
 
 
-def ranks(x: np.ndarray) -> np.ndarray:
-    """Average ranks (ties share their mean rank), for Spearman without scipy."""
-    x = np.asarray(x, dtype=np.float64)
-    order = np.argsort(x, kind="mergesort")
-    r = np.empty(len(x))
-    r[order] = np.arange(len(x), dtype=np.float64)
-    for v in np.unique(x):
-        tie = x == v
-        if tie.sum() > 1:
-            r[tie] = r[tie].mean()
-    return r
-
-
 def spearman(a, b) -> float:
-    return pearson(ranks(a), ranks(b))
+    """Spearman rank correlation (ties share their mean rank); 0, like ``pearson``, when either
+    side is constant, where scipy gives NaN."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if np.ptp(a) == 0 or np.ptp(b) == 0:
+        return 0.0
+    return float(stats.spearmanr(a, b).statistic)

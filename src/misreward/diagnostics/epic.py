@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass
 from typing import Callable, Sequence
 
 import numpy as np
+from scipy import stats
 
 from misreward.diagnostics._util import as_finite, pearson, valid_steps
 from misreward.errors import check
@@ -122,9 +123,10 @@ def epic_distance(reward_a: TransitionReward, reward_b: TransitionReward, obs, a
     cb = canonicalize(reward_b, obs, act, next_obs, mean_act, mean_next, gamma, "reward_b")
     d = pearson_distance(ca, cb)
     low = high = d
-    if bootstrap:
-        boots = np.array([pearson_distance(ca[i], cb[i]) for i in rng.integers(0, n, (bootstrap, n))])
-        low, high = (float(v) for v in np.quantile(boots, [(1 - ci) / 2, (1 + ci) / 2]))
+    if bootstrap:  # resampling transitions, the pairs of canonical rewards kept together
+        interval = stats.bootstrap((ca, cb), pearson_distance, n_resamples=bootstrap, paired=True, vectorized=False,
+                                   batch=64, confidence_level=ci, method="percentile", rng=rng).confidence_interval
+        low, high = float(interval.low), float(interval.high)
     return EpicResult(d, low, high, ci, n, n_mean_samples, gamma, bootstrap)
 
 

@@ -1,25 +1,23 @@
-"""Aggregation over seeds: mean and 95% percentile-bootstrap intervals (and the interquartile mean,
-following rliable's conventions), used by the results store and the report."""
+"""Aggregation over seeds: mean and 95% percentile-bootstrap intervals (``scipy.stats.bootstrap``)
+and the interquartile mean (rliable's: ``scipy.stats.trim_mean`` cutting a quarter at each end),
+used by the results store and the report."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 CONFIDENCE = 0.95
 N_BOOTSTRAP = 2000
 
 
 def iqm(values) -> float:
-    """Interquartile mean: the mean of the middle 50% of values (rliable); the mean for < 4 values."""
-    x = np.sort(np.asarray(values, dtype=float))
+    """Interquartile mean: the mean of the middle 50% of values (rliable); the mean for < 4 values.
+    NaNs are dropped (all NaN: NaN)."""
+    x = np.asarray(values, dtype=float)
     x = x[~np.isnan(x)]
-    if len(x) == 0:
-        return float("nan")
-    if len(x) < 4:
-        return float(x.mean())
-    lo, hi = int(np.floor(0.25 * len(x))), int(np.ceil(0.75 * len(x)))
-    return float(x[lo:hi].mean())
+    return float(stats.trim_mean(x, 0.25)) if len(x) else float("nan")
 
 
 def bootstrap_ci(values, statistic=np.mean, n_bootstrap: int = N_BOOTSTRAP, confidence: float = CONFIDENCE,
@@ -31,13 +29,11 @@ def bootstrap_ci(values, statistic=np.mean, n_bootstrap: int = N_BOOTSTRAP, conf
     if len(x) == 0:
         return float("nan"), float("nan"), float("nan")
     point = float(statistic(x))
-    if len(x) == 1:
+    if len(x) == 1:  # scipy needs two observations; one seed has no spread to resample
         return point, point, point
-    rng = np.random.default_rng(seed)
-    samples = x[rng.integers(0, len(x), size=(n_bootstrap, len(x)))]
-    stats = np.array([statistic(s) for s in samples]) if statistic is not np.mean else samples.mean(axis=1)
-    alpha = (1 - confidence) / 2
-    return point, float(np.quantile(stats, alpha)), float(np.quantile(stats, 1 - alpha))
+    ci = stats.bootstrap((x,), statistic, n_resamples=n_bootstrap, confidence_level=confidence, method="percentile",
+                         rng=np.random.default_rng(seed)).confidence_interval
+    return point, float(ci.low), float(ci.high)
 
 
 def summarize(df: pd.DataFrame, by: list[str], metrics: list[str], n_bootstrap: int = N_BOOTSTRAP,
