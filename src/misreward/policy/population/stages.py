@@ -91,8 +91,8 @@ def train_population(jobs: list[PolicyJob], desc: str = "RL population") -> list
     unique = list({job.directory: job for job in jobs}.values())
     todo = [job for job in unique if not is_done(job.directory)]
     if todo:
-        settings = SETTINGS[rl.algo].from_kwargs(rl.kwargs)  # bad settings fail before any env starts
-        _train(todo, rl, settings, desc)
+        SETTINGS[rl.algo].from_kwargs(rl.kwargs)  # bad settings fail before any env starts
+        _train(todo, rl, desc)
     for job in todo:
         _land(job, rl)
     return [job.directory for job in jobs]
@@ -139,20 +139,22 @@ def _curve(episodes: list[list], start: int, end: int) -> list[list]:
     return out
 
 
-def _population(rl: RLConfig, settings, jobs: list[PolicyJob]):
-    members = [job.member() for job in jobs]
+def make_population(task: str, rl: RLConfig, members: list[Member]) -> sac.Population | ppo.Population:
+    """An untrained population of ``rl.algo`` for ``members``, its settings read from ``rl.kwargs``."""
+    rl = rl.resolved()
+    settings = SETTINGS[rl.algo].from_kwargs(rl.kwargs)
     if rl.algo == "sac":  # the replay buffer is sized for the whole run, as SB3's never-full one
-        return sac.Population(jobs[0].task, settings, members, rl.n_envs, rl.steps)
-    return ppo.Population(jobs[0].task, settings, members, rl.n_envs)
+        return sac.Population(task, settings, members, rl.n_envs, rl.steps)
+    return ppo.Population(task, settings, members, rl.n_envs)
 
 
-def _train(jobs: list[PolicyJob], rl: RLConfig, settings, desc: str) -> None:
+def _train(jobs: list[PolicyJob], rl: RLConfig, desc: str) -> None:
     pieces = rl.pieces()
     records = [_finished(job.pieces_dir, len(pieces)) for job in jobs]
     start = min(len(r) for r in records)
     if start == len(pieces):  # killed after the last piece, before landing: nothing to train
         return
-    population = _population(rl, settings, jobs)  # a task it cannot train fails here, before any folder
+    population = make_population(jobs[0].task, rl, [job.member() for job in jobs])  # a task it cannot train fails here
     for job in jobs:
         job.pieces_dir.mkdir(parents=True, exist_ok=True)
     buffered = rl.algo == "sac"  # PPO's rollouts are used up within a piece: nothing else to carry
