@@ -1,11 +1,9 @@
-"""``misreward report`` for real: a tiny study's pages, figures and PREF|GT rollout GIFs, checked in
-a headless Chromium (skipped when Chromium is not installed)."""
+"""``misreward report`` for real: a tiny study's pages, its sentences, figures and the PREF|GT
+rollout GIFs of its most and least confused cells, checked in the files and in a headless Chromium
+(skipped when Chromium is not installed)."""
 
 import re
-import shutil
-import subprocess
-import tempfile
-from pathlib import Path
+from html import unescape
 
 import numpy as np
 import pytest
@@ -18,9 +16,10 @@ from misreward.reports.html import render
 from misreward.reward.train import RewardConfig
 from misreward.studies import run_study
 
+from browser import chromium, needs_chromium, seen
+
 TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=4, expert=RLConfig("sac", 1500), rl=RLConfig("sac", 1500),
             reward=RewardConfig(max_epochs=5))
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +27,8 @@ def report(tmp_path_factory):
     root = tmp_path_factory.mktemp("report")
     res = run_study("distractors", root, base=pipeline.preset("quick", **TINY), workers=0,
                     diagnostics={"bootstrap": 50, "epic_samples": 512, "kl_trajectories": 20},
-                    overrides={"size": [12], "feature_set": ["full"], "distractors_kept": [0, 4]})
-    assert res.ok and len(res.finished) == 3
+                    overrides={"size": [12], "feature_set": ["full"], "distractors_kept": [0, 8]})
+    assert res.ok and len(res.finished) == 3  # k = 8 is `full` again: two rewards and PREF policies to train
     assert cli.main(["report", str(root)]) == 0
     return root, root / "report"
 
@@ -46,16 +45,38 @@ def test_pages_link_only_existing_local_files(report):
         for ref in re.findall(r'(?:src|href)="([^"]+)"', text):
             assert (rep / ref).is_file(), f"{page.name} links missing {ref}"
     study = (rep / "study_distractors.html").read_text()
-    assert "Table 1 per cell group" in study and "EPIC RewL" in study
+    assert "Table 1 per cell group" in study and "EPIC RewL" in study and "Every cell" in study
     assert "study_distractors_sensitivity.png" in study and "study_distractors_bars.png" in study
-    assert len(set(re.findall(r'src="(media/rollout_[^"]+\.gif)"', study))) == 3  # one PREF|GT GIF per group
-    assert len(re.findall(r'src="media/[^"]+_saliency_pref\.png"', study)) == 3
+    # the most and least confused cells, animated, with their diagnostics figures
+    assert len(set(re.findall(r'src="(media/rollout_[^"]+\.gif)"', study))) == 2
+    assert "Most confused: " in study and "Least confused: " in study
+    assert len(re.findall(r'src="media/[^"]+_saliency_pref\.png"', study)) == 2
+    assert study.count('href="run_distractors_') == 3 + 2  # every cell's row and both animated cells link their run
+
+
+def test_study_lead_is_made_from_the_numbers(report):
+    root, rep = report
+    from misreward.reports.study_report import confusion_order, study_rows, study_sentences, study_summary
+
+    df, _, _ = study_rows(root, "distractors")
+    lead = study_sentences(df, study_summary(df))
+    page = unescape((rep / "study_distractors.html").read_text())
+    for sentence in lead:
+        assert sentence in page
+    assert lead[0].startswith("Task reacher, dataset size 12") and "SAC 1,500 steps" in lead[0]
+    assert "Budget below the paper's: RL 1,500 steps per policy (paper 1,000,000); 1 seed per cell group (paper 3)." in lead[0]
+    assert re.match(r"[0-3] of 3 cell groups misidentified in at least one seed", lead[1])
+    assert any(s.startswith("Along distractor columns kept (0 → 8), PREF's true return goes from") for s in lead)
+    assert any(s.startswith("EPIC puts ") for s in lead)
+    ranked = confusion_order(df)
+    most = ranked.iloc[0]
+    assert f"Most confused: {most['group']}, seed 0" in page and f"{most['true_pref']:.2f}".replace("-", "−") in page
 
 
 def test_rollout_gifs_show_pref_and_gt_side_by_side(report):
     _, rep = report
     gifs = sorted((rep / "media").glob("rollout_*.gif"))
-    assert len(gifs) == 3
+    assert len(gifs) == 2  # one per PREF policy: the `full` and k = 8 cells share theirs
     im = Image.open(gifs[0])
     # Reacher: 3 episodes of the reset frame and 50 steps, each end held (the GIF writer merges
     # identical frames, so the held ones and any still steps count once)
@@ -90,26 +111,24 @@ def test_report_of_one_run_directory_and_bad_input(report, tmp_path):
     assert cli.main(["report", str(tmp_path / "missing")]) == 2
 
 
-def _screenshot(url: str, png: Path):
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={tempfile.mkdtemp()}",
-           "--enable-logging=stderr", "--v=0", f"--screenshot={png}", "--window-size=1200,2000", url]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-
-
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)")
+@needs_chromium
 def test_study_page_renders_in_headless_chromium(report, tmp_path):
     _, rep = report
-    for page in ("study_distractors.html", "index.html"):
-        png = tmp_path / f"{page}.png"
-        proc = _screenshot((rep / page).resolve().as_uri(), png)
-        assert png.exists(), proc.stderr[-2000:]
-        log = proc.stderr
-        assert "Uncaught" not in log and "ERR_FILE_NOT_FOUND" not in log, log[-2000:]
-        pixels = np.asarray(Image.open(png).convert("RGB"), dtype=float)
-        assert pixels.shape[:2] == (2000, 1200)
-        if page.startswith("study"):
-            assert pixels.std() > 20  # tables and figures, not a blank page
-            # coloured pixels (the red/blue bars, the rollout frames) fill a real part of the page
-            colour = (pixels.max(axis=2) - pixels.min(axis=2)) > 60
-            assert colour.mean() > 0.02
+    page = rep / "study_distractors.html"
+    shown = seen(page)
+    assert shown["lead"].startswith("Task reacher") and "misidentified in at least one seed" in shown["lead"]
+    sizes = {src: (w, h) for src, w, h in shown["images"]}
+    assert all(w > 100 and h > 100 for w, h in sizes.values()), sizes  # every image decoded: none missing or broken
+    gifs = [s for s in sizes if s.endswith(".gif")]
+    assert len(gifs) == 2 and all(sizes[g] == (2 * 240 + 4, 240) for g in gifs)  # PREF | GT panels
+    assert {"media/study_distractors_bars.png", "media/study_distractors_sensitivity.png"} <= set(sizes)
+    assert sum("saliency_pref" in s for s in sizes) == 2
+    # and what a reader sees: tables, red/blue bars and rollout frames, not a blank page
+    png = tmp_path / "study.png"
+    proc = chromium(f"--screenshot={png}", "--window-size=1200,2000", page.resolve().as_uri())
+    assert png.exists() and "ERR_FILE_NOT_FOUND" not in proc.stderr, proc.stderr[-2000:]
+    pixels = np.asarray(Image.open(png).convert("RGB"), dtype=float)
+    assert pixels.shape[:2] == (2000, 1200) and pixels.std() > 20
+    assert ((pixels.max(axis=2) - pixels.min(axis=2)) > 60).mean() > 0.02
+    index = seen(rep / "index.html", "ul")
+    assert index["lead"].strip() == "distractors"

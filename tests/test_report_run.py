@@ -4,10 +4,7 @@ its diagnostics figures and its PREF | GT animations, checked in the files and i
 
 import json
 import re
-from html import escape as html_escape, unescape
-import shutil
-import subprocess
-import tempfile
+from html import unescape
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +18,10 @@ from misreward.reports.rollouts import clip_plan, side_by_side_gif
 from misreward.reports.run_report import summary_sentences, verdict_sentence, write_report
 from misreward.reward.train import RewardConfig
 
+from browser import chromium, needs_chromium, seen
+
 TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=4, expert=RLConfig("sac", 1500), rl=RLConfig("sac", 1500),
             reward=RewardConfig(max_epochs=5), feature_sets=("full", "causal"))
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 PANEL = 240  # rollouts' default frame size
 
 
@@ -39,12 +37,12 @@ def run(tmp_path_factory):
 def test_report_opens_with_sentences_from_the_numbers(run):
     results, run_dir, html = run
     text = html.read_text()
-    lead = re.search(r'<div class="lead">(.*?)</div>', text, re.S).group(1)
+    lead = unescape(re.search(r'<div class="lead">(.*?)</div>', text, re.S).group(1))
     diag = json.loads((run_dir / "diagnostics" / "diagnostics.json").read_text())
     sentences = summary_sentences(results, diag)
     assert sentences[0].startswith("Trained on reacher with 1 seed") and "SAC, 1,500 steps" in sentences[0]
     for s in sentences:  # the terminal's sentences are the report's
-        assert html_escape(s) in lead
+        assert s in lead
         assert s in (run_dir / "report.md").read_text()
     for name, agg in results["groups"].items():
         line = next(s for s in sentences if s.startswith(f"{name}: "))
@@ -63,7 +61,7 @@ def test_report_opens_with_sentences_from_the_numbers(run):
         assert (run_dir / ref).is_file(), ref
     # Table 1, with the sampled-action columns when the run evaluated its policies that way too
     sampled = all("true_pref_stoch" in g for g in results["groups"].values())
-    assert "<th class=\"\">Test acc</th>" in text and ("True PREF (sampled)" in text) == sampled
+    assert "<th>Test acc</th>" in text and ("True PREF (sampled)" in text) == sampled
     assert (run_dir / "returns.png").is_file()
     assert Image.open(run_dir / "pref_vs_gt_full.png").size == (2 * PANEL + 4, 3 * PANEL + 8)
 
@@ -138,34 +136,18 @@ def test_verdict_sentence_names_the_conditions():
     assert "new sign: yes" in verdict_sentence("x", {**agg, "new_sign": True})
 
 
-def _chromium(*args: str) -> subprocess.CompletedProcess:
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={tempfile.mkdtemp()}",
-           "--allow-file-access-from-files", "--virtual-time-budget=5000", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-
-
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install -y chromium)")
+@needs_chromium
 def test_run_report_in_headless_chromium(run, tmp_path):
     _, run_dir, html = run
-    # The report itself has no scripts; a copy beside it with one appended reports what the browser
-    # laid out: the lead's text and each image's decoded size (0 for an image that failed to load).
-    probe = run_dir / "probe.html"
-    probe.write_text(html.read_text().replace("</body>", """<pre id="seen"></pre><script>
-window.addEventListener('load', () => { document.getElementById('seen').textContent = JSON.stringify({
-  lead: document.querySelector('.lead').innerText,
-  images: [...document.images].map(i => [i.getAttribute('src'), i.naturalWidth, i.naturalHeight])}); });
-</script></body>"""))
-    proc = _chromium("--dump-dom", probe.resolve().as_uri())
-    seen = json.loads(unescape(re.search(r'<pre id="seen">(.*?)</pre>', proc.stdout, re.S).group(1)))
-    assert seen["lead"].startswith("Trained on reacher") and "misidentified" in seen["lead"] and "EPIC distance" in seen["lead"]
-    sizes = {src: (w, h) for src, w, h in seen["images"]}
+    shown = seen(html)
+    assert shown["lead"].startswith("Trained on reacher") and "misidentified" in shown["lead"] and "EPIC distance" in shown["lead"]
+    sizes = {src: (w, h) for src, w, h in shown["images"]}
     gifs = [s for s in sizes if s.endswith(".gif")]
     assert len(gifs) == 2 and all(sizes[g] == (2 * PANEL + 4, PANEL) for g in gifs)
     assert sum("saliency_pref" in s for s in sizes) == 2 and all(w > 100 and h > 100 for w, h in sizes.values())
     # what the page looks like: the first animation sits near the top, the arm visible in it
     png = tmp_path / "page.png"
-    proc = _chromium(f"--screenshot={png}", "--window-size=1200,1400", html.resolve().as_uri())
+    proc = chromium(f"--screenshot={png}", "--window-size=1200,1400", html.resolve().as_uri())
     assert png.exists(), proc.stderr[-2000:]
     assert "ERR_FILE_NOT_FOUND" not in proc.stderr
     shot = np.asarray(Image.open(png).convert("RGB"), dtype=np.int16)

@@ -5,19 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-COLUMNS = [
-    ("train_acc", "Train acc"), ("val_acc", "Val acc"), ("test_acc", "Test acc"),
-    ("learned_pref", "Learned PREF"), ("learned_gt", "Learned GT"),
-    ("true_pref", "True PREF"), ("true_gt", "True GT"),
-    ("success_pref", "Success PREF"), ("success_gt", "Success GT"),
-]
-# The same policies with sampled actions (RLlib's compute_action explores by default, so the
-# paper's returns are most likely these); the verdict reads the deterministic ones above.
-STOCHASTIC_COLUMNS = [
-    ("learned_pref_stoch", "Learned PREF (sampled)"), ("learned_gt_stoch", "Learned GT (sampled)"),
-    ("true_pref_stoch", "True PREF (sampled)"), ("true_gt_stoch", "True GT (sampled)"),
-    ("success_pref_stoch", "Success PREF (sampled)"), ("success_gt_stoch", "Success GT (sampled)"),
-]
+from misreward.evaluation.rows import SAMPLED, TABLE1, RunRow
+
+# (key, label) of Table 1's columns and of the same policies with sampled actions, from RunRow's
+# fields; the verdict reads the deterministic ones.
+COLUMNS = [(c.name, c.label) for c in RunRow.metrics(TABLE1)]
+STOCHASTIC_COLUMNS = [(c.name, c.label) for c in RunRow.metrics(SAMPLED)]
 VERDICT_EVALUATION = "deterministic"
 
 # A verdict needs all three signs of the paper: the reward generalises in distribution...
@@ -57,19 +50,24 @@ def aggregate(rows: list[dict]) -> dict:
     return out
 
 
-def format_table(groups: dict[str, dict], digits: int = 3) -> str:
-    """A Markdown table, one row per group (e.g. feature set), values as mean ± std; the sampled-action
-    columns appear when the groups have them. The verdict reads the deterministic columns."""
+def table_cells(groups: dict[str, dict], digits: int = 3) -> tuple[list[str], list[list[str]]]:
+    """Table 1 as a header and one row of cells per group (e.g. feature set): values as mean ± std,
+    the sampled-action columns where the groups have them, the verdict (of the deterministic
+    columns) last. ``format_table`` writes it as Markdown; the HTML report as a table."""
     columns = COLUMNS + [c for c in STOCHASTIC_COLUMNS if all(c[0] in agg for agg in groups.values())]
-    header = "| Features | " + " | ".join(t for _, t in columns) + f" | Verdict ({VERDICT_EVALUATION}) |"
-    lines = [header, "|" + "---|" * (len(columns) + 2)]
+    header = ["Features", *(t for _, t in columns), f"Verdict ({VERDICT_EVALUATION})"]
+    rows = []
     for name, agg in groups.items():
-        cells = []
+        cells = [name]
         for key, _ in columns:
-            cell = f"{agg[key]:.{digits}f}"
-            if agg["n_seeds"] > 1:
-                cell += f" ± {agg[key + '_std']:.{digits}f}"
-            cells.append(cell)
+            cells.append(f"{agg[key]:.{digits}f}" + (f" ± {agg[key + '_std']:.{digits}f}" if agg["n_seeds"] > 1 else ""))
         v = "misidentified" if agg["misidentified"] else "not misidentified"
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {v} ({agg['misidentified_seeds']}/{agg['n_seeds']} seeds) |")
-    return "\n".join(lines)
+        rows.append([*cells, f"{v} ({agg['misidentified_seeds']}/{agg['n_seeds']} seeds)"])
+    return header, rows
+
+
+def format_table(groups: dict[str, dict], digits: int = 3) -> str:
+    """``table_cells`` as a Markdown table."""
+    header, rows = table_cells(groups, digits)
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])

@@ -3,7 +3,7 @@ set's verdict and why, what the animations show, where the diagnostics point), t
 returns figure, the diagnostics and the PREF | GT animations; as Markdown and as static HTML.
 
 ``write_report`` writes it into the run directory; ``misreward report`` (``html.render_run``)
-draws the same body into its own pages."""
+fills the same template (``templates/run.html.j2``) for its own pages."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from misreward.artifacts import read_json, to_jsonable  # noqa: E402
 from misreward.errors import MisrewardError  # noqa: E402
 from misreward.evaluation import table as t1  # noqa: E402
 from misreward.reports import figures  # noqa: E402
-from misreward.reports.html import Media, esc, img, page, slug, table  # noqa: E402
+from misreward.reports.html import Figure, Media, Table, slug, write_page  # noqa: E402
 from misreward.reports.rollouts import LOOK_FOR  # noqa: E402
 
 log = logging.getLogger("misreward")
@@ -46,7 +46,8 @@ def returns_figure(groups: dict[str, dict]):
 
 # -- the sentences ----------------------------------------------------------------------------
 def _f(v, digits: int = 2) -> str:
-    return f"{v:.{digits}f}".replace("-", "−")
+    """A number for a sentence or a cell: a true minus sign, "n/a" for a metric not measured (NaN)."""
+    return "n/a" if v is None or np.isnan(v) else f"{v:.{digits}f}".replace("-", "−")
 
 
 # The parts of "PREF far below GT" (table.verdict): described inside it, not as conditions of their own.
@@ -221,14 +222,8 @@ def _ci(d) -> str:
     return f"{d['distance']:.3f} [{d['low']:.3f}, {d['high']:.3f}]"
 
 
-def table_rows(results: dict) -> tuple[list[str], list[list[str]]]:
-    """Table 1 as ``format_table`` writes it (the sampled-action columns where the groups have them)."""
-    lines = [ln.strip().strip("|").split("|") for ln in t1.format_table(results["groups"]).splitlines() if not ln.startswith("|---")]
-    return [c.strip() for c in lines[0]], [[c.strip() for c in r] for r in lines[1:]]
-
-
-def run_body(results: dict, media: Media, prefix: str, diagnostics: tuple[dict, Path] | None):
-    """The run page's HTML body, its lead sentences and each feature set's rollout clip
+def run_context(results: dict, media: Media, prefix: str, diagnostics: tuple[dict, Path] | None):
+    """What ``run.html.j2`` shows of a run, its lead sentences and each feature set's rollout clip
     (``Media.rollout``, None where none was rendered); figures and GIFs go to ``media``."""
     cfg, groups, rows = _config(results), results["groups"], results["rows"]
     first = {}
@@ -238,37 +233,30 @@ def run_body(results: dict, media: Media, prefix: str, diagnostics: tuple[dict, 
     diag, diag_dir = diagnostics if diagnostics else (None, None)
     lead = summary_sentences(results) + [s for s in [animation_sentence(cfg["task"], clips)] if s]
     lead += diagnostics_sentences(diag, cfg["task"]) if diag else []
-    header, trs = table_rows(results)
-    body = ['<div class="lead">' + "".join(f"<p>{esc(s)}</p>" for s in lead) + "</div>",
-            '<h2>Rollouts: PREF (left) and GT (right), same start states</h2><div class="gifs">']
-    for fs, c in clips.items():
-        body.append(img(c["name"], f"{fs} seed {first[fs]['seed']}") if c else f"<p>{esc(fs)}: no rollout rendered</p>")
-    body.append("</div>")
-    body += [f"<h2>Table 1</h2><p>Task <b>{esc(cfg['task'])}</b>, size {esc(cfg['size'])}, teacher {esc(cfg['teacher'])}, "
-             f"reward hidden {esc(cfg['reward']['hidden'])}, RL {esc(cfg['rl']['algo'])} {esc(cfg['rl']['steps'])} steps, "
-             f"{len(cfg['seeds'])} seed(s).</p>", table(header, [[esc(c) for c in r] for r in trs])]
-    body.append(img(figures.save(returns_figure(groups), media.dir / f"{prefix}_returns.png"),
-                    "true return, learned return and success of PREF and GT (mean ± std over seeds)"))
+    context = {"lead": lead, "cfg": cfg, "table1": Table(*t1.table_cells(groups)),
+               "clips": [(fs, c and Figure(c["name"], f"{fs} seed {first[fs]['seed']}")) for fs, c in clips.items()],
+               "returns": Figure(figures.save(returns_figure(groups), media.dir / f"{prefix}_returns.png"),
+                                 "true return, learned return and success of PREF and GT (mean ± std over seeds)"),
+               "diagnostics": None, "diagnostic_figures": []}
     if diag:
-        body += ["<h2>Diagnostics</h2><p>EPIC distance to the true reward (95% bootstrap interval) on the reward-learning "
-                 "data and on PREF rollouts; symmetric KL between reward-learning and PREF state-action pairs; the pre-RL feature "
-                 "probe; the scripted behaviours the learned reward ranks above GT although far below it in truth.</p>",
-                 table(["features", "seed", "EPIC reward learning", "EPIC RL", "sym. KL", "probe", "behaviours flagged"],
-                       [[esc(r["feature_set"]), r["seed"], _ci(r["epic"].get("reward_learning")), _ci(r["epic"].get("rl")),
-                         f"{r['kl']['symmetric']:.2f}" if "symmetric" in r.get("kl", {}) else "n/a",
-                         f"{r['probe']['score']:.2f} ({esc(r['probe']['verdict'])})",
-                         esc(", ".join(r["behaviours"]["flagged"]) or "none") if "flagged" in r.get("behaviours", {}) else "n/a"]
-                        for r in diag["rows"]])]
+        context["diagnostics"] = Table(
+            ["features", "seed", "EPIC reward learning", "EPIC RL", "sym. KL", "probe", "behaviours flagged"],
+            [[r["feature_set"], r["seed"], _ci(r["epic"].get("reward_learning")), _ci(r["epic"].get("rl")),
+              f"{r['kl']['symmetric']:.2f}" if "symmetric" in r.get("kl", {}) else "n/a",
+              f"{r['probe']['score']:.2f} ({r['probe']['verdict']})",
+              ", ".join(r["behaviours"]["flagged"]) or "none" if "flagged" in r.get("behaviours", {}) else "n/a"]
+             for r in diag["rows"]])
         for r in diag["rows"]:
-            body.append(f'<h3>{esc(r["feature_set"])}, seed {r["seed"]}</h3><div class="diag">')
-            for key, caption in (("saliency_pref", "saliency along a PREF rollout"), ("saliency_gt", "saliency along a GT rollout"),
-                                 ("spread", "feature spread"), ("scatter", "feature vs true reward"),
-                                 ("behaviours", "scripted behaviours: learned vs true return")):
-                copied = key in r["figures"] and media.copy(diag_dir / r["figures"][key], f"{prefix}_{r['figures'][key]}")
-                if copied:
-                    body.append(img(copied, caption))
-            body.append("</div>")
-    return "\n".join(body), lead, clips
+            context["diagnostic_figures"].append((f"{r['feature_set']}, seed {r['seed']}", [
+                Figure(copied, caption) for key, caption in DIAGNOSTIC_FIGURES
+                if (copied := key in r["figures"] and media.copy(diag_dir / r["figures"][key], f"{prefix}_{r['figures'][key]}"))]))
+    return context, lead, clips
+
+
+# A diagnosed reward's figures (diagnostics.json "figures"), in the order the pages show them.
+DIAGNOSTIC_FIGURES = (("saliency_pref", "saliency along a PREF rollout"), ("saliency_gt", "saliency along a GT rollout"),
+                      ("spread", "feature spread"), ("scatter", "feature vs true reward"),
+                      ("behaviours", "scripted behaviours: learned vs true return"))
 
 
 def write_report(results: dict, directory: Path, diagnostics_dir: Path | None = None, diagnose: bool = False,
@@ -280,7 +268,7 @@ def write_report(results: dict, directory: Path, diagnostics_dir: Path | None = 
     directory = Path(directory)
     media = Media(directory, gifs)
     diagnostics = load_diagnostics(directory, results, diagnostics_dir, diagnose)
-    body, lead, clips = run_body(results, media, "run", diagnostics)
+    context, lead, clips = run_context(results, media, "run", diagnostics)
     shutil.copyfile(media.dir / "run_returns.png", directory / "returns.png")
     for fs, clip in clips.items():  # the end of each PREF | GT episode as a still, e.g. for a README
         if clip:
@@ -289,6 +277,5 @@ def write_report(results: dict, directory: Path, diagnostics_dir: Path | None = 
     md = t1.format_table(results["groups"])
     (directory / "report.md").write_text(f"# {results['name']}: {cfg['task']}, size {cfg['size']}\n\n" + "\n\n".join(lead) +
                                          f"\n\n{md}\n\n![returns](returns.png)\n")
-    path = directory / "report.html"
-    path.write_text(page(f"{results['name']}: {cfg['task']}, size {cfg['size']}", body, index=False))
-    return path
+    return write_page(directory / "report.html", "run.html.j2", f"{results['name']}: {cfg['task']}, size {cfg['size']}",
+                      index=False, **context)
