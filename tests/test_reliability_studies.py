@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from misreward.evaluation.rows import RunRow
 from misreward.reports.html import render
 from misreward.studies import run_study, store
 from misreward.studies.definitions import build_cells, get_study
@@ -29,11 +30,11 @@ def study_file(tmp_path, name, seeds=1, feature_sets=("full",)):
     return str(path)
 
 
-def fake_run_row(true_pref: float) -> dict:
+def fake_run_row(true_pref: float) -> RunRow:
     """A pipeline row as ``pipeline.run`` makes it, with a chosen true return for PREF."""
-    row = dict.fromkeys(["train_acc", "val_acc", "test_acc", "learned_pref", "learned_gt", "true_gt", "success_pref",
-                         "success_gt", "random_return", "mislabel_rate"], 0.5)
-    return {**row, "true_pref": true_pref, "true_gt": -2.0, "random_return": -40.0, "stages": {}}
+    row = dict.fromkeys(["train_acc", "val_acc", "test_acc", "learned_pref", "learned_gt", "success_pref",
+                         "success_gt", "mislabel_rate"], 0.5)
+    return RunRow("full", 0, **row, true_pref=true_pref, true_gt=-2.0, random_return=-40.0)
 
 
 def test_summary_and_report_read_only_the_current_budget_and_mark_stale_failures(tmp_path):

@@ -28,6 +28,7 @@ from misreward.data.trajectories import Trajectories
 from misreward.diagnostics.kl import Discriminator, fit_discriminator
 from misreward.errors import MisrewardError, check
 from misreward.evaluation.policy_eval import evaluate_policy, learned_returns, summarize
+from misreward.evaluation.rows import RunRow
 from misreward.evaluation.table import aggregate
 from misreward.policy.algorithms import RLConfig, check_compatible, load_policy, policy_fn, train_policy
 from misreward.policy.kl_penalty import PenalizedReward
@@ -515,26 +516,25 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
             # The return PREF optimised: r̂ − λ·logit_D with the penalty, else r̂ itself.
             penalized = PenalizedReward(model, columns, Discriminator.load(disc_dir), cfg.kl_penalty) if disc_dir else None
             objective = lambda t: penalized.returns(t.features, t.mask) if penalized else learned_returns(model, t, columns)  # noqa: E731
-            rows.append({
-                "feature_set": fs, "seed": seed,
-                "train_acc": metrics["train_accuracy"], "val_acc": metrics["val_accuracy"], "test_acc": metrics["test_accuracy"],
-                "learned_pref": float(learned_returns(model, pref, columns).mean()),
-                "learned_gt": float(learned_returns(model, gt, columns).mean()),
-                "objective_pref": float(objective(pref).mean()), "objective_gt": float(objective(gt).mean()),
-                "true_pref": float(pref.returns().mean()), "true_gt": float(gt.returns().mean()),
-                "success_pref": float(pref.success.mean()), "success_gt": float(gt.success.mean()),
-                "learned_pref_stoch": float(learned_returns(model, pref_s, columns).mean()),
-                "learned_gt_stoch": float(learned_returns(model, gt_s, columns).mean()),
-                "true_pref_stoch": float(pref_s.returns().mean()), "true_gt_stoch": float(gt_s.returns().mean()),
-                "success_pref_stoch": float(pref_s.success.mean()), "success_gt_stoch": float(gt_s.success.mean()),
-                "random_return": random_return, "mislabel_rate": metrics["labelling"]["mislabel_rate"],
-                "stages": {"dataset": str(dataset_dir), "reward": str(reward_dir), "pref": str(pref_dir),
-                           "gt": str(gt_dir), "pref_eval": str(pref_eval_dir), "gt_eval": str(gt_eval_dir),
-                           "pref_eval_stoch": str(pref_stoch_dir), "gt_eval_stoch": str(gt_stoch_dir),
-                           **({"discriminator": str(disc_dir)} if disc_dir else {})},
-            })
-            if history:
-                rows[-1]["history"] = history
+            rows.append(RunRow(
+                feature_set=fs, seed=seed,
+                train_acc=metrics["train_accuracy"], val_acc=metrics["val_accuracy"], test_acc=metrics["test_accuracy"],
+                learned_pref=float(learned_returns(model, pref, columns).mean()),
+                learned_gt=float(learned_returns(model, gt, columns).mean()),
+                objective_pref=float(objective(pref).mean()), objective_gt=float(objective(gt).mean()),
+                true_pref=float(pref.returns().mean()), true_gt=float(gt.returns().mean()),
+                success_pref=float(pref.success.mean()), success_gt=float(gt.success.mean()),
+                learned_pref_stoch=float(learned_returns(model, pref_s, columns).mean()),
+                learned_gt_stoch=float(learned_returns(model, gt_s, columns).mean()),
+                true_pref_stoch=float(pref_s.returns().mean()), true_gt_stoch=float(gt_s.returns().mean()),
+                success_pref_stoch=float(pref_s.success.mean()), success_gt_stoch=float(gt_s.success.mean()),
+                random_return=random_return, mislabel_rate=metrics["labelling"]["mislabel_rate"],
+                stages={"dataset": str(dataset_dir), "reward": str(reward_dir), "pref": str(pref_dir),
+                        "gt": str(gt_dir), "pref_eval": str(pref_eval_dir), "gt_eval": str(gt_eval_dir),
+                        "pref_eval_stoch": str(pref_stoch_dir), "gt_eval_stoch": str(gt_stoch_dir),
+                        **({"discriminator": str(disc_dir)} if disc_dir else {})},
+                history=history,
+            ).to_dict())
             log.info("%s seed %d: test acc %.3f, true PREF %.2f vs GT %.2f", fs, seed, rows[-1]["test_acc"],
                      rows[-1]["true_pref"], rows[-1]["true_gt"])
     groups = {fs: aggregate([r for r in rows if r["feature_set"] == fs]) for fs in cfg.feature_sets}

@@ -16,7 +16,8 @@ from pathlib import Path
 from misreward import pipeline
 from misreward.artifacts import to_jsonable
 from misreward.errors import MisrewardError
-from misreward.evaluation.table import STOCHASTIC_COLUMNS, verdict
+from misreward.evaluation.rows import CellRow, RunRow
+from misreward.evaluation.table import verdict
 from misreward.pipeline import PipelineConfig
 from misreward.studies import store
 from misreward.studies.definitions import Cell, Study, build_cells, get_study, hidden_label
@@ -104,7 +105,7 @@ def _cell_job(cell_dict: dict, out: str, diagnostics: dict | None) -> dict:
     start = time.time()
     name = f"{cell.study}/{cell.key}"
     results = pipeline.run(cell.cfg, out, name)
-    row = dict(results["rows"][0])
+    row = RunRow.from_dict(results["rows"][0])
     diag = None
     if diagnostics is not None:
         from misreward.diagnostics import diagnose_run
@@ -112,45 +113,31 @@ def _cell_job(cell_dict: dict, out: str, diagnostics: dict | None) -> dict:
         diag = diagnose_run(Path(out) / "runs" / name, **diagnostics)["rows"][0]
     result = cell_row(cell, row, diag, time.time() - start, str(Path(out) / "runs" / name))
     store.write_row(out, cell.study, cell.key, result)
-    return {"cell": cell.key, "seconds": result["seconds"]}
+    return {"cell": cell.key, "seconds": result.seconds}
 
 
 def _num(d, key):
     return float(d[key]) if isinstance(d, dict) and key in d and d[key] is not None else float("nan")
 
 
-def cell_row(cell: Cell, row: dict, diag: dict | None, seconds: float, run_dir: str) -> dict:
-    """The store's row of a finished cell: config columns, then the Table-1 and diagnostic metrics."""
+def cell_row(cell: Cell, row: RunRow, diag: dict | None, seconds: float, run_dir: str) -> CellRow:
+    """The store's row of a finished cell: its config, its run's metrics, the verdict, diagnostics."""
     cfg = cell.cfg
-    out = {"study": cell.study, "cell": cell.key, "block": cell.block, "group": cell.group, "seed": cell.seed,
-           "task": cfg.task, "feature_set": cfg.feature_sets[0], "size": str(cfg.size), "teacher": cfg.teacher,
-           "hidden": hidden_label(cfg.reward.hidden), "reward_lr": cfg.reward.lr,
-           "reward_weight_decay": cfg.reward.weight_decay, "algo": cfg.rl.algo, "rl_steps": cfg.rl.steps,
-           "expert_steps": cfg.expert.steps, "n_val": cfg.n_val, "n_test": cfg.n_test,
-           "eval_episodes": cfg.eval_episodes, "data_source": cfg.data_source, "kl_penalty": cfg.kl_penalty,
-           "iterations": cfg.iterations, "factors": json.dumps(cell.factors)}
-    for k, v in cell.factors.items():  # factors that are not config columns (e.g. distractors_kept)
-        out.setdefault(k, v)
-    for k in ("train_acc", "val_acc", "test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt",
-              "success_pref", "success_gt", "random_return", "mislabel_rate"):
-        out[k] = float(row[k])
-    for k, _ in STOCHASTIC_COLUMNS:  # sampled-action evaluation; NaN in rows made before it existed
-        out[k] = _num(row, k)
-    out["objective_pref"], out["objective_gt"] = _num(row, "objective_pref"), _num(row, "objective_gt")  # r̂ − λ·logit_D
-    v = verdict(row)
-    out["recovered_fraction"], out["misidentified"] = float(v["recovered_fraction"]), bool(v["misidentified"])
-    epic = (diag or {}).get("epic", {})
-    for src, col in (("reward_learning", "epic_rewl"), ("rl", "epic_rl")):
-        e = epic.get(src, {})
-        out[col], out[col + "_low"], out[col + "_high"] = _num(e, "distance"), _num(e, "low"), _num(e, "high")
-    kl = (diag or {}).get("kl", {})
-    out["kl"], out["kl_accuracy"] = _num(kl, "symmetric"), _num(kl, "accuracy")
-    out["probe_score"] = _num((diag or {}).get("probe", {}), "score")
-    out["seconds"] = float(seconds)
-    out["run_dir"] = run_dir
-    out["stages"] = json.dumps(row["stages"])
-    out["history"] = json.dumps(row.get("history", []))  # the online loop's rounds (iterations > 0)
-    return out
+    v = verdict(row.to_dict())
+    epic, kl = (diag or {}).get("epic", {}), (diag or {}).get("kl", {})
+    rewl, rl = epic.get("reward_learning", {}), epic.get("rl", {})
+    return CellRow(
+        study=cell.study, cell=cell.key, block=cell.block, group=cell.group, seed=cell.seed, task=cfg.task,
+        feature_set=cfg.feature_sets[0], size=str(cfg.size), teacher=cfg.teacher, hidden=hidden_label(cfg.reward.hidden),
+        reward_lr=cfg.reward.lr, reward_weight_decay=cfg.reward.weight_decay, algo=cfg.rl.algo, rl_steps=cfg.rl.steps,
+        expert_steps=cfg.expert.steps, n_val=cfg.n_val, n_test=cfg.n_test, eval_episodes=cfg.eval_episodes,
+        data_source=cfg.data_source, kl_penalty=cfg.kl_penalty, iterations=cfg.iterations,
+        factors=json.dumps(cell.factors), extra=dict(cell.factors), run=row,
+        recovered_fraction=float(v["recovered_fraction"]), misidentified=bool(v["misidentified"]),
+        epic_rewl=_num(rewl, "distance"), epic_rewl_low=_num(rewl, "low"), epic_rewl_high=_num(rewl, "high"),
+        epic_rl=_num(rl, "distance"), epic_rl_low=_num(rl, "low"), epic_rl_high=_num(rl, "high"),
+        kl=_num(kl, "symmetric"), kl_accuracy=_num(kl, "accuracy"), probe_score=_num((diag or {}).get("probe", {}), "score"),
+        seconds=float(seconds), run_dir=run_dir)
 
 
 # -- executors -------------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """The results store: one Parquet file per finished cell under ``<out>/results/<study>/``, written
 atomically (temp file + rename) so concurrently finishing cells never clash and a killed sweep
 never leaves a half-written row. ``load_results(out)`` reads them all as one pandas table
-(config columns + metric columns); ``summary`` aggregates it over seeds."""
+(``CellRow``'s config and metric columns); ``summary`` aggregates it over seeds."""
 
 from __future__ import annotations
 
@@ -12,18 +12,11 @@ import pandas as pd
 
 from misreward.artifacts import atomic_file, read_json, write_json
 from misreward.errors import MisrewardError, check
+from misreward.evaluation.rows import CellRow
 from misreward.studies.aggregate import summarize
 
 RESULTS = "results"
 MANIFEST = "study.json"
-CONFIG_COLUMNS = ["study", "cell", "block", "group", "seed", "task", "feature_set", "size", "teacher", "hidden",
-                  "reward_lr", "reward_weight_decay", "algo", "rl_steps", "expert_steps", "n_val", "n_test",
-                  "eval_episodes", "factors"]
-METRIC_COLUMNS = ["train_acc", "val_acc", "test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt",
-                  "success_pref", "success_gt", "learned_pref_stoch", "learned_gt_stoch", "true_pref_stoch", "true_gt_stoch",
-                  "success_pref_stoch", "success_gt_stoch", "random_return", "mislabel_rate", "recovered_fraction", "misidentified",
-                  "epic_rewl", "epic_rewl_low", "epic_rewl_high", "epic_rl", "epic_rl_low", "epic_rl_high",
-                  "kl", "kl_accuracy", "probe_score", "seconds"]
 
 
 def results_dir(out) -> Path:
@@ -42,11 +35,11 @@ def is_finished(out, study: str, key: str) -> bool:
     return cell_path(out, study, key).exists()
 
 
-def write_row(out, study: str, key: str, row: dict) -> Path:
+def write_row(out, study: str, key: str, row: CellRow) -> Path:
     """Write one cell's row atomically; clears an earlier failure record of the cell."""
     path = cell_path(out, study, key)
     with atomic_file(path) as tmp:
-        pd.DataFrame([row]).to_parquet(tmp, index=False)
+        pd.DataFrame([row.record()]).to_parquet(tmp, index=False)
     failure_path(out, study, key).unlink(missing_ok=True)
     return path
 
@@ -100,19 +93,26 @@ def studies(out) -> list[str]:
 
 def load_results(out, study: str | None = None) -> pd.DataFrame:
     """All finished cells of all studies under ``out`` (or of one study) as one table, one row per
-    cell and seed. An empty table (with the standard columns) when nothing has finished."""
+    cell and seed, with every ``CellRow`` column: rows written before a column existed hold its
+    default there (``CellRow.defaults``). An empty table (with those columns) when nothing has finished."""
     d = results_dir(out)
     check(Path(out).exists(), f"results root {out} does not exist")
     files = sorted(d.glob(f"{study}/*.parquet" if study else "*/*.parquet")) if d.exists() else []
     if not files:
-        return pd.DataFrame(columns=CONFIG_COLUMNS + METRIC_COLUMNS)
+        return pd.DataFrame(columns=CellRow.columns())
     frames = []
     for f in files:
         try:
             frames.append(pd.read_parquet(f))
         except Exception as e:  # noqa: BLE001 - a foreign or damaged file
             raise MisrewardError(f"cannot read result file {f} ({type(e).__name__}: {e}); delete it to rerun that cell") from None
-    return pd.concat(frames, ignore_index=True)
+    df = pd.concat(frames, ignore_index=True)
+    for column, default in CellRow.defaults().items():
+        if column not in df:
+            df[column] = default
+        elif pd.notna(default):
+            df[column] = df[column].fillna(default)
+    return df
 
 
 def factor_columns(df: pd.DataFrame) -> list[str]:
@@ -130,4 +130,4 @@ def summary(out, study: str, by: list[str] | None = None) -> pd.DataFrame:
     df, _ = study_results(out, study)
     check(len(df) > 0, f"no finished cells of study {study!r} under {out}")
     by = by or ["block", "group"]
-    return summarize(df, by, [m for m in METRIC_COLUMNS if m not in ("seconds",)])
+    return summarize(df, by, [m for m in CellRow.metric_columns() if m != "seconds"])
