@@ -25,7 +25,7 @@ from misreward.data.pairs import all_pairs, size_to_count
 from misreward.data.checkpoints import checkpoint_rollouts
 from misreward.data.rollouts import noise_injection
 from misreward.data.trajectories import Trajectories
-from misreward.diagnostics.kl import Discriminator, fit_discriminator
+from misreward.diagnostics.kl import fit_discriminator
 from misreward.errors import MisrewardError, check
 from misreward.evaluation.policy_eval import evaluate_policy, learned_returns, summarize
 from misreward.evaluation.rows import RunRow
@@ -33,6 +33,7 @@ from misreward.evaluation.table import aggregate
 from misreward.policy.algorithms import RLConfig, check_compatible, load_policy, policy_fn, train_policy
 from misreward.policy.kl_penalty import PenalizedReward
 from misreward.reward import external
+from misreward.reward.discriminator import Discriminator
 from misreward.reward.model import RewardModel
 from misreward.reward.train import PreferenceSet, RewardConfig, evaluate, train_reward
 from misreward.validation import check_config

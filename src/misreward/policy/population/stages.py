@@ -16,7 +16,6 @@ the population size, learning curve of true returns) and, when training ran in s
 
 from __future__ import annotations
 
-import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -26,7 +25,7 @@ import numpy as np
 import torch
 
 from misreward import pipeline, tasks
-from misreward.artifacts import is_done, read_json, run_stage, stage_dir, write_json
+from misreward.artifacts import atomic_file, is_done, read_json, run_stage, stage_dir, write_json
 from misreward.errors import MisrewardError, check
 from misreward.policy.algorithms import RLConfig
 from misreward.policy.population import ppo, sac
@@ -171,18 +170,16 @@ def _train(jobs: list[PolicyJob], rl: RLConfig, desc: str) -> None:
             if len(records[i]) > k:  # saved before a kill: the same piece, keep its file
                 continue
             d, state = job.pieces_dir, population.member_state(i)
-            if buffered:
-                tmp = d / f".buffer_{k:03d}.tmp.npz"
-                np.savez(tmp, **state.pop("buffer"))
-                os.replace(tmp, _buffer(d, k))  # before its piece: no piece lacks its buffer
+            if buffered:  # before its piece: no piece lacks its buffer
+                with atomic_file(_buffer(d, k), suffix=".tmp.npz") as tmp:  # np.savez appends .npz to other names
+                    np.savez(tmp, **state.pop("buffer"))
             state["policy"] = population.agent.policy_record(i, population.low, population.high)
-            tmp = d / f".piece_{k:03d}.tmp.pt"
-            torch.save(state, tmp)
-            # The record goes first, so every piece file has one; a record without its file is redone.
-            records[i].append({"steps": pieces[k], "num_timesteps": population.num_timesteps, "seconds": seconds,
-                               "population": len(jobs), "curve": _curve(episodes[i], first, population.num_timesteps)})
-            write_json(d / "pieces.json", records[i])
-            os.replace(tmp, _piece(d, k))
+            with atomic_file(_piece(d, k)) as tmp:
+                torch.save(state, tmp)
+                # The record goes first, so every piece file has one; a record without its file is redone.
+                records[i].append({"steps": pieces[k], "num_timesteps": population.num_timesteps, "seconds": seconds,
+                                   "population": len(jobs), "curve": _curve(episodes[i], first, population.num_timesteps)})
+                write_json(d / "pieces.json", records[i])
         for job in jobs:  # only once every member has piece k: a resume may need piece k - 1's buffer
             _buffer(job.pieces_dir, k - 1).unlink(missing_ok=True)
     bar.close()
