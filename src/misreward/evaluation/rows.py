@@ -47,6 +47,8 @@ def _number(v) -> float:
 
 @dataclass
 class RunRow:
+    """One feature set and seed of a pipeline run: Table 1's numbers, the rest of its metrics, its stages."""
+
     feature_set: str
     seed: int
     train_acc: float = metric("Train acc", TABLE1)
