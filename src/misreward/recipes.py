@@ -23,10 +23,11 @@ costs 13x today's recipe: 45 ms per update, ~12.6 core-hours per 1M steps on the
 (``benchmarks/bench_sac_recipes.py``). "paper-fast" keeps everything but takes one update per 8 env
 steps (8 envs): 1.4 core-hours per 1M steps.
 
-**SAC, "population"**: today's SAC (lr 3e-4, batch 256, 4 envs, one update per vector step) at the
-paper's [100, 100] width, on the population backend (``misreward.policy.population``): the GT and
-PREF policies of a run or a study train as batched populations, ~2.4 ms per policy-update at 9
-members against SB3's 14 ms at [256, 256].
+**SAC, "population"**: the paper's [100, 100] networks and lr 3e-3 with today's batch of 256 and 4
+envs (one update per vector step), on the population backend (``misreward.policy.population``): the
+GT and PREF policies of a run or a study train as batched populations, ~2.4 ms per policy-update at
+9 members against SB3's 14 ms at [256, 256]. At 80k Reacher steps its GT policies succeed 0.96-0.98
+(3 seeds) against 0.90-0.94 at lr 1e-3 and 0.40 at SB3's 3e-4 (docs/population.md).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ RL_RECIPES: dict[str, dict[str, dict]] = {
     "ours": {},
     "paper": {"sac": {"n_envs": 1, "kwargs": _PAPER_SAC}},
     "paper-fast": {"sac": {"n_envs": 8, "kwargs": _PAPER_SAC}},
-    "population": {"sac": {"backend": "population", "kwargs": {"policy_kwargs": {"net_arch": [100, 100]}}}},
+    "population": {"sac": {"backend": "population", "kwargs": {"learning_rate": 3e-3, "policy_kwargs": {"net_arch": [100, 100]}}}},
 }
 
 
