@@ -202,7 +202,8 @@ def animations(df: pd.DataFrame, study: str, media: Media, run_pages: dict[str, 
                     if (copied := media.copy(diag_dir / files[key], f"{slug(study)}_{slug(r['cell'])}_{files[key]}"))]
         out.append({"title": f"{title}: {r['group']}, seed {int(r['seed'])}", "sentence": _cell_sentence(r), "link": run,
                     "gif": clip and Figure(clip["name"], "PREF (left) vs GT (right), same start states"), "figures": figs})
-    return out, animation_sentence(df["task"].iloc[0], clips)
+    tasks = set(df["task"])  # what to look for only where every cell is of one task
+    return out, animation_sentence(tasks.pop() if len(tasks) == 1 else "", clips)
 
 
 # -- the tables -------------------------------------------------------------------------------
