@@ -147,16 +147,17 @@ def main():
             fidelity(sac_rl(args.sac_steps, args.sac_width) if algo == "sac" else ppo_rl(args.ppo_steps), args.seeds, args.episodes)
     else:
         n_ppo, ppo = DEFAULT_N_ENVS["ppo"] * args.ppo_n_steps, PAPER_PPO["kwargs"]
-        print(f"throughput, one torch thread: Reacher SAC {DEFAULT_KWARGS['sac']['learning_starts'] + args.updates * DEFAULT_N_ENVS['sac']} "
-              f"env steps per policy ({args.updates} updates); Feeding PPO {args.ppo_rollouts * n_ppo} env steps per policy "
-              f"({args.ppo_rollouts} rollouts of {n_ppo}, {args.ppo_rollouts * ppo['n_epochs'] * -(-n_ppo // ppo['batch_size'])} minibatch steps)", flush=True)
+        sac_steps = DEFAULT_KWARGS["sac"]["learning_starts"] + args.updates * DEFAULT_N_ENVS["sac"]
+        minibatches = args.ppo_rollouts * ppo["n_epochs"] * -(-n_ppo // ppo["batch_size"])
+        print(f"throughput, one torch thread: Reacher SAC {sac_steps} env steps per policy ({args.updates} updates); "
+              f"Feeding PPO {args.ppo_rollouts * n_ppo} env steps per policy ({args.ppo_rollouts} rollouts of {n_ppo}, "
+              f"{minibatches} minibatch steps)", flush=True)
         warm = {"sac": sac_rl(300, args.widths[0]), "ppo": ppo_rl(128, 16)}
         for algo in args.algos:  # untimed warm-up: first calls (imports, TensorBoard, allocator) would count against SB3
             sb3_rate(warm[algo]), population_rate(warm[algo], 1)
         for algo in args.algos:
             if algo == "sac":
-                steps = DEFAULT_KWARGS["sac"]["learning_starts"] + args.updates * DEFAULT_N_ENVS["sac"]
-                throughput([sac_rl(steps, w) for w in args.widths], args.ks)
+                throughput([sac_rl(sac_steps, w) for w in args.widths], args.ks)
             else:
                 throughput([ppo_rl(args.ppo_rollouts * n_ppo, args.ppo_n_steps)], args.ks)
     print(f"load average {os.getloadavg()[0]:.1f} at the end", flush=True)

@@ -178,3 +178,10 @@ def test_training_is_sb3s_training_given_the_same_weights_noise_env_seeds_and_mi
         assert np.allclose(pop.agent.value(torch.from_numpy(probe)[None])[0].numpy(), sb3_value, atol=1e-5)
     assert np.allclose(pop.buffer.data["reward"][:, 0], model.rollout_buffer.rewards, atol=1e-5)  # timeouts bootstrapped alike
     assert np.allclose(pop.agent.log_std[0].detach(), model.policy.log_std.detach(), atol=1e-6)
+
+
+def test_a_last_minibatch_of_one_row_is_not_normalised():
+    # 2 envs x 3 steps = 6 rows in minibatches of 5: the last one has a single row, whose std is NaN
+    pop = Population("reacher", PPOSettings.from_kwargs({"n_steps": 3, "batch_size": 5, "n_epochs": 1}), [Member(0)], 2)
+    pop.train(6)
+    assert all(torch.isfinite(p).all() for p in pop.agent.parameters())

@@ -109,7 +109,7 @@ class PopulationPPO(PopulationAgent):
         so each member's gradient is its own; each member's norm is clipped on its own too."""
         s = self.settings
         advantages = batch["advantage"]
-        if s.normalize_advantage:  # per member, over its minibatch (torch's unbiased std, as SB3)
+        if s.normalize_advantage and advantages.shape[1] > 1:  # per member, over its minibatch (unbiased std, as SB3)
             advantages = (advantages - advantages.mean(1, keepdim=True)) / (advantages.std(1, keepdim=True) + 1e-8)
         ratio = torch.exp(self.log_prob(self.actor(batch["obs"]), batch["action"]) - batch["log_prob"])
         surrogate = torch.min(advantages * ratio, advantages * ratio.clamp(1 - s.clip_range, 1 + s.clip_range))
