@@ -106,3 +106,12 @@ def test_one_piece_configs_keep_their_stage_hashes(tmp_path):
 def test_bad_piece_settings_fail_in_one_line(tmp_path, kw, message):
     with pytest.raises(MisrewardError, match=message):
         train_policy("reacher", kw["rl"], 0, tmp_path, checkpoints=kw.get("checkpoints", 0))
+
+
+def test_training_sac_leaves_the_callers_config_and_its_hash_alone(tmp_path):
+    # SB3's SAC adds use_sde to the policy_kwargs dict it is given; the config must not see it
+    rl = RLConfig("sac", 200, n_envs=2, kwargs={"learning_starts": 100, "batch_size": 32, "policy_kwargs": {"net_arch": [8]}})
+    before = config_hash(pipeline.policy_config("reacher", rl, 1, None))
+    train_policy("reacher", rl, 0, tmp_path)
+    assert rl.kwargs["policy_kwargs"] == {"net_arch": [8]}
+    assert config_hash(pipeline.policy_config("reacher", rl, 1, None)) == before

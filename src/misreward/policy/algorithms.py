@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from copy import deepcopy
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -46,7 +47,9 @@ class RLConfig:
         check(int(self.chunk_steps) == self.chunk_steps >= 0, f"chunk_steps must be an integer >= 0; got {self.chunk_steps}")
         check(int(self.steps) == self.steps >= 1, f"RL steps must be a positive integer; got {self.steps}")
         check(self.backend in BACKENDS, f"unknown RL backend {self.backend!r}; use one of {', '.join(BACKENDS)}")
-        kwargs = {**DEFAULT_KWARGS[algo], **self.kwargs}
+        # a deep copy: SB3's SAC writes use_sde into the policy_kwargs it is given, which would change
+        # the caller's config and so the hash of every stage named from it later in the process
+        kwargs = deepcopy({**DEFAULT_KWARGS[algo], **self.kwargs})
         return RLConfig(algo, int(self.steps), self.n_envs or DEFAULT_N_ENVS[algo], kwargs, int(self.chunk_steps), self.backend)
 
     def pieces(self) -> list[int]:
