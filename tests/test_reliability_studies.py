@@ -138,3 +138,15 @@ def test_ray_sweep_resumes_after_its_driver_is_sigkilled(tmp_path):
     assert f"{len(first)} finished before, {4 - len(first)} run now, 0 failed" in again.stdout
     after = {p.name: p.stat().st_mtime_ns for p in results.glob("*.parquet")}
     assert len(after) == 4 and {k: after[k] for k in first} == first  # no finished cell lost or re-run
+
+
+def test_ray_cells_run_at_the_drivers_priority():
+    """Ray's default nice 15 made cells yield to any other work on the machine."""
+    from misreward.studies.runner import init_ray
+
+    _shutdown_ray()
+    ray = init_ray(num_cpus=1)
+    try:
+        assert ray.get(ray.remote(lambda: os.nice(0)).remote()) == os.nice(0)
+    finally:
+        _shutdown_ray()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 import time
 import traceback
@@ -264,6 +265,10 @@ def init_ray(address: str | None = None, num_cpus: int | None = None):
         raise MisrewardError("Ray is not installed: pip install 'ray>=2.9' (or run with --workers 0)") from None
     if ray.is_initialized():
         return ray
+    # Ray starts its workers at nice 15, so a study's cells yielded to anything else on the machine
+    # (our cells ran at a quarter of the speed of `misreward run` beside other work); run them at
+    # the driver's priority unless the user says otherwise.
+    os.environ.setdefault("RAY_worker_niceness", "0")
     kwargs = dict(include_dashboard=False, log_to_driver=False, ignore_reinit_error=True,
                   configure_logging=False)
     try:
