@@ -42,7 +42,7 @@ def test_train_then_eval_on_plain_arrays(tmp_path, capsys):
     ("nan", "features contain NaN or inf"),
     ("mismatch", "disagree on (N, T)"),
     ("too_few", "too few to hold out"),
-    ("hidden", "--hidden must be comma-separated"),
+    ("hidden", "hidden sizes must look like 128,64"),
     ("missing", "does not exist"),
     ("corrupt", "cannot read features file"),
 ])

@@ -16,7 +16,7 @@ from misreward.errors import MisrewardError
 from misreward.policy.algorithms import RLConfig
 from misreward.reward.train import RewardConfig
 from misreward.studies import STUDIES, build_cells, load_results, run_study
-from misreward.studies.plan import plan_configs
+from misreward.pipeline.plan import plan_configs
 
 # learning_starts 100: the policy changes between the checkpoints of a 1200-step run.
 EXPERT = RLConfig("sac", 1200, kwargs={"learning_starts": 100})
@@ -128,3 +128,34 @@ def test_unknown_data_source_fails_in_one_line(tmp_path, capsys):
     assert cli.main(["run", "--data-source", "trex", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown data source 'trex'" in err[0]
+
+
+def test_datagen_shared_phase_builds_each_checkpoint_dataset_once(tmp_path, monkeypatch):
+    """Both checkpoint cells read the checkpoint dataset: the shared phase builds it, once, before
+    any cell (the runner's old de-duplication key left out data_source and left it to the cells)."""
+    from misreward.pipeline import stages as stage_builders
+    from misreward.studies import runner
+
+    builds = []
+
+    def counting(root, stage, config, build):
+        return real(root, stage, config, lambda out: (builds.append((stage, config_hash(config))), build(out)))
+
+    real = stage_builders.run_stage
+    monkeypatch.setattr(stage_builders, "run_stage", counting)
+    cells = build_cells(STUDIES["datagen"], base=tiny(feature_sets=("full", "causal")))
+    shared = runner.shared_nodes(cells)
+    datasets = [n for n in shared.values() if n.kind == "datasets"]
+    assert sorted("source" in n.config for n in datasets) == [False, True]  # the noise and the checkpoint dataset
+    cell_job = runner._cell_job
+
+    def marked_cell(*args):
+        builds.append(("cell", ""))
+        return cell_job(*args)
+
+    monkeypatch.setattr(runner, "_cell_job", marked_cell)
+    res = run_study("datagen", tmp_path, base=tiny(feature_sets=("full", "causal")), workers=0, diagnostics=False)
+    assert res.ok and len(res.finished) == 4
+    assert len(builds) == len(set(builds)) + 3  # every stage built once (four "cell" markers)
+    first_cell = builds.index(("cell", ""))
+    assert {("datasets", n.name) for n in datasets} <= set(builds[:first_cell])

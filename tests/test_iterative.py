@@ -11,8 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from misreward import iterative, pipeline
+from misreward import pipeline
+from misreward.pipeline import online as online_loop
 from misreward.artifacts import to_jsonable
+from misreward.data import dataset_file
+from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError
 from misreward.pipeline import OnlineConfig
 from misreward.policy.algorithms import RLConfig, finetune_policy, load_policy, train_policy
@@ -20,7 +23,7 @@ from misreward.reports.rounds import history_table, rounds_figure
 from misreward.reward.model import RewardModel
 from misreward.reward.train import PreferenceSet, RewardConfig, train_reward
 from misreward.studies import load_results, run_study
-from misreward.studies.plan import plan_configs
+from misreward.pipeline.plan import plan_configs
 
 N, M, RL_STEPS, BUDGET = 6, 3, 1200, 240
 TINY = dict(size=N, n_val=4, n_test=4, eval_episodes=2, epsilons=(0.0, 0.5, 1.0), feature_sets=("causal",),
@@ -55,8 +58,8 @@ def calls(monkeypatch):
             return fn(*a, **kw)
         return wrapped
 
-    monkeypatch.setattr(iterative, "train_reward", counting("reward", iterative.train_reward))
-    monkeypatch.setattr(iterative, "finetune_policy", counting("policy", iterative.finetune_policy))
+    monkeypatch.setattr(online_loop, "train_reward", counting("reward", online_loop.train_reward))
+    monkeypatch.setattr(online_loop, "finetune_policy", counting("policy", online_loop.finetune_policy))
     return counts
 
 
@@ -77,6 +80,35 @@ def test_training_set_grows_by_new_x_old_plus_new_pairs(online):
         assert labels["pairs"][:, 1].min() == n_old and labels["pairs"].max() == n_old + M - 1  # each pair has a new one
         metrics = json.loads((Path(e["reward"]) / "metrics.json").read_text())
         assert metrics["labelling"]["n_pairs"] == expected[k] and metrics["labelling"]["mislabel_rate"] == 0  # oracle
+
+
+def _same(a, b):
+    for k in ("pairs", "labels", "split"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+    np.testing.assert_array_equal(a.trajectories.features, b.trajectories.features)
+    assert (a.teacher, a.seed) == (b.teacher, b.seed)
+
+
+def test_reward_stage_keeps_its_pairs_and_rounds_extend_them(online, tmp_path):
+    """The reward stage saves its labelled pairs (without changing its name); each round loads the
+    previous stage's file and saves it extended. Stages from before the file give the same sets."""
+    root, offline, row = online
+    h, cfg = row["history"], tiny(iterations=2)
+    reward, dataset = Path(h[0]["reward"]), Path(row["stages"]["dataset"])
+    assert reward.name == Path(offline["stages"]["reward"]).name == pipeline.graph(tiny()).branches[0].reward.split("/")[1]
+    files = [dataset_file.load(Path(e["reward"]) / "preferences.npz") for e in h]
+    assert [len(f.pairs) for f in files] == [e["n_train_pairs"] for e in h]
+    old = []  # the stages as they were before the file: copies without it
+    for e in h:
+        copy = tmp_path / Path(e["reward"]).name
+        shutil.copytree(e["reward"], copy, ignore=shutil.ignore_patterns("preferences.npz"))
+        old.append(copy)
+    _same(files[0], online_loop.offline_preferences(old[0], dataset, cfg, 0))  # relabelled as the stage did
+    for k in (1, 2):
+        queries, labels = Trajectories.load(old[k] / "queries.npz"), np.load(old[k] / "labels.npz")
+        for earlier in (old[1:k], [Path(e["reward"]) for e in h[1:k]]):  # from the old chain, and from the files
+            so_far = online_loop.training_set(cfg, 0, dataset, old[0], earlier)
+            _same(files[k], online_loop.extended(so_far, queries, labels["pairs"], labels["labels"]))
 
 
 def test_reward_is_finetuned_from_the_offline_weights(online):

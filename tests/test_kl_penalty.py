@@ -21,7 +21,7 @@ from misreward.reward import discriminator
 from misreward.reward.model import RewardModel
 from misreward.reward.train import RewardConfig
 from misreward.studies import STUDIES, build_cells, load_results, run_study
-from misreward.studies.plan import plan_configs
+from misreward.pipeline.plan import plan_configs
 
 RL = RLConfig("sac", 600, kwargs={"learning_starts": 100})
 TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=6, expert=RL, rl=RL, reward=RewardConfig(max_epochs=5),

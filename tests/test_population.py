@@ -19,7 +19,7 @@ from misreward.policy.algorithms import RLConfig
 from misreward.policy.population.sac import Member, Population, SACSettings
 from misreward.policy.population.stages import PolicyJob, load_stage_policy, train_population
 from misreward.reward.model import RewardModel
-from misreward.studies.plan import Plan, PolicyPlan
+from misreward.pipeline.plan import Plan, PolicyPlan
 
 TINY = {"learning_starts": 100, "batch_size": 32, "policy_kwargs": {"net_arch": [16, 16]}}
 RL = RLConfig("sac", 600, 2, TINY, chunk_steps=200, backend="population")  # three pieces

@@ -4,6 +4,7 @@ population of one would give them, and the same weights, whichever members train
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 import torch
@@ -66,9 +67,9 @@ def test_a_run_trains_its_policies_as_populations(population_run):
 def test_a_member_of_a_run_is_the_policy_it_would_be_alone(population_run, tmp_path):
     root, results = population_run
     row = results["rows"][3]  # causal, seed 1: trained beside three other PREF policies
-    alone = train_population([PolicyJob(tmp_path, "reacher", RL, 1, pipeline.Path(row["stages"]["reward"]))])[0]
-    assert alone.name == pipeline.Path(row["stages"]["pref"]).name
-    assert torch.allclose(_weights(alone), _weights(pipeline.Path(row["stages"]["pref"])), atol=1e-6)
+    alone = train_population([PolicyJob(tmp_path, "reacher", RL, 1, Path(row["stages"]["reward"]))])[0]
+    assert alone.name == Path(row["stages"]["pref"]).name
+    assert torch.allclose(_weights(alone), _weights(Path(row["stages"]["pref"])), atol=1e-6)
 
 
 def test_a_rerun_finds_every_member_cached(population_run):
@@ -85,7 +86,7 @@ def test_two_workers_train_the_same_members(population_run, tmp_path):
     # Two populations of two instead of one of four: the same weights to float tolerance.
     assert {read_json(f"{r['stages']['pref']}/metrics.json")["population"] for r in again["rows"]} == {2}
     for a, b in zip(again["rows"], results["rows"]):
-        assert torch.allclose(_weights(pipeline.Path(a["stages"]["pref"])), _weights(pipeline.Path(b["stages"]["pref"])), atol=1e-5)
+        assert torch.allclose(_weights(Path(a["stages"]["pref"])), _weights(Path(b["stages"]["pref"])), atol=1e-5)
 
 
 def test_population_variants_the_backend_cannot_train_fail_in_one_line(tmp_path):

@@ -5,43 +5,7 @@ Computed from configs alone; nothing trains."""
 
 import pytest
 
-from misreward import cli, iterative, pipeline
-from misreward.artifacts import config_hash
-
-
-def stage_names(cfg) -> dict[str, str]:
-    """label -> "kind/hash" of every stage ``pipeline.run(cfg)`` creates."""
-    n = {}
-
-    def put(label, kind, config):
-        n[label] = f"{kind}/{config_hash(config)}"
-        return config_hash(config)
-    expert = put("expert", "policies", pipeline.policy_config(cfg.task, cfg.expert, cfg.expert_seed))
-    put("expert_eval", "evaluations", pipeline.evaluation_config(expert, cfg.eval_episodes, 0))
-    ckpt = None
-    if cfg.data_source == "checkpoints":
-        ckpt = put("checkpoints", "policies", pipeline.policy_config(cfg.task, cfg.expert, cfg.expert_seed, checkpoints=pipeline.CHECKPOINTS))
-    for seed in cfg.seeds:
-        s = f"s{seed}"
-        dataset = put(f"dataset/{s}", "datasets", pipeline.dataset_config(cfg, expert, seed, ckpt))
-        gt = put(f"gt/{s}", "policies", pipeline.policy_config(cfg.task, cfg.rl, seed))
-        put(f"gt_eval/{s}", "evaluations", pipeline.evaluation_config(gt, cfg.eval_episodes, seed))
-        put(f"gt_eval_stoch/{s}", "evaluations", pipeline.evaluation_config(gt, cfg.eval_episodes, seed, True))
-        for fs in cfg.feature_sets:
-            b = f"{s}/{fs}"
-            reward = put(f"reward/{b}", "rewards", pipeline.reward_config(cfg, dataset, fs, seed))
-            pref = put(f"pref/{b}", "policies", pipeline.policy_config(cfg.task, cfg.rl, seed, reward))
-            ev = put(f"pref_eval/{b}", "evaluations", pipeline.evaluation_config(pref, cfg.eval_episodes, seed))
-            if cfg.kl_penalty:
-                disc = put(f"discriminator/{b}", "discriminators", pipeline.discriminator_config(dataset, ev, seed))
-                pref = put(f"pref_kl/{b}", "policies", pipeline.policy_config(cfg.task, cfg.rl, seed, reward, kl_penalty=cfg.kl_penalty, discriminator=disc))
-                put(f"pref_kl_eval/{b}", "evaluations", pipeline.evaluation_config(pref, cfg.eval_episodes, seed))
-            prev_r, prev_p = reward, pref
-            for k in range(1, cfg.iterations + 1):
-                prev_r = prev_p = put(f"round{k}/{b}", "rounds", iterative.round_config(cfg, fs, seed, k, prev_r, prev_p))
-                put(f"round{k}_eval/{b}", "evaluations", pipeline.evaluation_config(prev_p, cfg.eval_episodes, seed))
-            put(f"pref_eval_stoch/{b}", "evaluations", pipeline.evaluation_config(prev_p, cfg.eval_episodes, seed, True))
-    return n
+from misreward import cli, pipeline
 
 
 CASES = {}
@@ -380,7 +344,21 @@ PLANS = {'run --preset quick --plan': 'run quick: reacher, features full,causal,
 
 @pytest.mark.parametrize("case", list(PINNED))
 def test_stage_names_are_the_recorded_ones(case):
-    assert stage_names(CASES[case]) == PINNED[case]
+    """The graph holds exactly the recorded stages, and each row reads the recorded ones. The
+    labels are those of the walk over the stage configs that recorded them (before the graph)."""
+    cfg, pinned = CASES[case], PINNED[case]
+    g = pipeline.graph(cfg)
+    assert sorted(g.nodes) == sorted(set(pinned.values()))
+    assert (g.expert, g.expert_eval) == (pinned["expert"], pinned["expert_eval"])
+    for b in g.branches:
+        s, x = f"s{b.seed}", f"s{b.seed}/{b.feature_set}"
+        assert [b.dataset, b.gt, b.gt_eval, b.gt_eval_stoch] == [pinned[f"{k}/{s}"] for k in ("dataset", "gt", "gt_eval", "gt_eval_stoch")]
+        last = f"round{cfg.iterations}" if cfg.iterations else "pref_kl" if cfg.kl_penalty else "pref"
+        assert [b.pref, b.pref_eval, b.pref_eval_stoch] == [pinned[f"{last}/{x}"], pinned[f"{last}_eval/{x}"], pinned[f"pref_eval_stoch/{x}"]]
+        assert b.reward == pinned[f"{last}/{x}" if cfg.iterations else f"reward/{x}"]
+        assert b.discriminator == pinned.get(f"discriminator/{x}")
+        assert [r for r, _, _ in b.rounds] == ([pinned[f"reward/{x}"]] + [pinned[f"round{k}/{x}"] for k in range(1, cfg.iterations + 1)]
+                                              if cfg.iterations else [])
 
 
 @pytest.mark.parametrize("args", list(PLANS))

@@ -18,7 +18,7 @@ from misreward.reward.train import RewardConfig
 from misreward.studies import (STUDIES, bootstrap_ci, build_cells, get_study, iqm, load_results, run_study, summarize,
                                summary)
 from misreward.studies import store
-from misreward.studies.plan import plan_configs
+from misreward.pipeline.plan import plan_configs
 
 TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=4, expert=RLConfig("sac", 1500), rl=RLConfig("sac", 1500),
             reward=RewardConfig(max_epochs=5))

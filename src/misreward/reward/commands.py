@@ -4,45 +4,44 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from misreward.errors import MisrewardError, check
+from misreward.errors import check
 from misreward.output import print_json
+from misreward.overrides import apply
 from misreward.reward.arrays import eval_on_arrays, load_array, read_feature_names, train_on_arrays
 from misreward.reward.train import SAMPLERS, RewardConfig
 from misreward.validation import check_fields, check_value
 
 
-def parse_hidden(text: str) -> tuple[int, ...]:
-    """'128,64' -> (128, 64); '' or 'linear' -> () (a linear reward)."""
-    if text.strip().lower() in ("", "linear", "none"):
-        return ()
-    try:
-        sizes = tuple(int(x) for x in text.split(","))
-    except ValueError:
-        raise MisrewardError(f"--hidden must be comma-separated layer sizes like 128,64 (or 'linear'); got {text!r}") from None
-    if any(s <= 0 for s in sizes):
-        raise MisrewardError(f"--hidden layer sizes must be positive; got {text!r}")
-    return sizes
+# flag -> RewardConfig field; the store_true flags switch a default True off
+_REWARD_FLAGS = {"hidden": "hidden", "lr": "lr", "weight_decay": "weight_decay", "batch_pairs": "batch_pairs",
+                 "max_epochs": "max_epochs", "patience": "patience", "sampler": "sampler", "folds": "folds"}
+_REWARD_SWITCHES = {"no_normalize": "normalize", "no_output_bias": "output_bias"}
 
 
 def add_reward_options(p) -> None:
+    """The reward-model flags of ``reward train``, ``run`` and ``demo`` (unset: the config's own value)."""
     d = RewardConfig()
-    p.add_argument("--hidden", default=",".join(map(str, d.hidden)), help="hidden layer sizes, e.g. 128,64; 'linear' for none")
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--weight-decay", type=float, default=d.weight_decay)
-    p.add_argument("--batch-pairs", type=int, default=d.batch_pairs)
-    p.add_argument("--max-epochs", type=int, default=d.max_epochs)
-    p.add_argument("--patience", type=int, default=d.patience)
-    p.add_argument("--no-normalize", action="store_true", help="do not standardise the inputs")
-    p.add_argument("--sampler", choices=SAMPLERS, default=d.sampler,
+    p.add_argument("--hidden", help=f"hidden layer sizes, e.g. 128,64; 'linear' for none (default {','.join(map(str, d.hidden))})")
+    p.add_argument("--lr", type=float, help=f"reward learning rate (default {d.lr:g})")
+    p.add_argument("--weight-decay", type=float, help=f"default {d.weight_decay:g}")
+    p.add_argument("--batch-pairs", type=int, help=f"pairs per reward-learning step (1: the paper's per-pair SGD; default {d.batch_pairs})")
+    p.add_argument("--max-epochs", type=int, help=f"default {d.max_epochs}")
+    p.add_argument("--patience", type=int, help=f"default {d.patience}")
+    p.add_argument("--no-normalize", action="store_true", help="do not standardise the reward model's inputs")
+    p.add_argument("--sampler", choices=SAMPLERS,
                    help="a step trains on random pairs, or on all pairs among random trajectories (several times faster)")
-    p.add_argument("--folds", type=int, default=d.folds, help="K >= 2: choose the epochs by K-fold cross-validation (small data)")
+    p.add_argument("--folds", type=int, help="K >= 2: choose the epochs by K-fold cross-validation (small data)")
     p.add_argument("--no-output-bias", action="store_true", help="no bias on the output layer (the paper's network)")
 
 
+def reward_settings(args) -> dict:
+    """The reward flags given, as RewardConfig fields (``misreward.overrides`` paths under ``reward``)."""
+    given = {field: getattr(args, flag) for flag, field in _REWARD_FLAGS.items() if getattr(args, flag) is not None}
+    return {**given, **{field: False for flag, field in _REWARD_SWITCHES.items() if getattr(args, flag)}}
+
+
 def reward_config(args) -> RewardConfig:
-    config = RewardConfig(parse_hidden(args.hidden), args.lr, args.weight_decay, args.batch_pairs,
-                          args.max_epochs, args.patience, not args.no_normalize, args.sampler, args.folds,
-                          not args.no_output_bias)
+    config = apply(RewardConfig(), reward_settings(args))
     check_fields(config, "reward")
     check(config.folds == 0 or config.folds >= 2, f"--folds must be 0 (early stopping on the validation set) or >= 2; got {config.folds}")
     return config

@@ -28,6 +28,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
+import re
 import time
 from dataclasses import asdict, dataclass, field, fields
 from typing import Callable, List
@@ -37,7 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from misreward.errors import check
+from misreward.errors import MisrewardError, check
 from misreward.progress import Progress
 from misreward.reward.model import RewardModel
 from misreward.threads import torch_threads
@@ -47,9 +48,24 @@ SAMPLERS = ("pairs", "trajectories")
 ADDED_FIELDS = ("sampler", "folds", "output_bias")  # recorded (and hashed) only when not at their defaults
 
 
+def parse_hidden(value) -> tuple[int, ...]:
+    """Hidden layer sizes from ``128,64``, ``128x64``, a list, or ``linear`` / ``none`` / '' (a linear reward)."""
+    if isinstance(value, (list, tuple)):
+        return tuple(int(v) for v in value)
+    text = str(value).strip().lower()
+    if text in ("linear", "", "none"):
+        return ()
+    try:
+        sizes = tuple(int(v) for v in re.split(r"[x,]", text))
+    except ValueError:
+        raise MisrewardError(f"hidden sizes must look like 128,64 or 128x64 (or 'linear'); got {value!r}") from None
+    check(all(s > 0 for s in sizes), f"hidden layer sizes must be positive; got {value!r}")
+    return sizes
+
+
 @dataclass
 class RewardConfig:
-    hidden: tuple[int, ...] = (128, 64)
+    hidden: tuple[int, ...] = field(default=(128, 64), metadata={"parse": parse_hidden})
     lr: float = 1e-3
     weight_decay: float = 1e-4
     batch_pairs: int = 512

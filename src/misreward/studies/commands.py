@@ -4,52 +4,37 @@
 from __future__ import annotations
 
 import os
-from dataclasses import replace
 from pathlib import Path
 
 from misreward import pipeline, recipes
-from misreward.errors import MisrewardError
+from misreward.errors import MisrewardError, check
 from misreward.evaluation.table import format_table
+from misreward.overrides import apply, parse_assignment
 from misreward.policy.algorithms import RLConfig
 from misreward.reports.run_report import load_diagnostics, summary_sentences, write_report
-from misreward.reward.commands import parse_hidden
+from misreward.reward.commands import add_reward_options, reward_settings
+
+
+# convenience flag -> the dotted path it sets (``misreward.overrides``)
+RUN_FLAGS = {"size": "size", "teacher": "teacher", "eval_episodes": "eval_episodes", "data_source": "data_source",
+             "kl_penalty": "kl_penalty", "rl_steps": "rl.steps", "expert_steps": "expert.steps"}
 
 
 def config_from_args(args) -> pipeline.PipelineConfig:
+    """The preset, then the convenience flags, then ``--set KEY=VALUE`` (each a dotted path)."""
     cfg = pipeline.preset(args.preset, task=args.task or None, reward_recipe=args.reward_recipe, rl_recipe=args.rl_recipe)
+    settings = {path: getattr(args, flag) for flag, path in RUN_FLAGS.items() if getattr(args, flag) is not None}
     if args.features:
-        cfg = replace(cfg, feature_sets=tuple(s.strip() for s in args.features.split(",")))
-    if args.size:
-        cfg = replace(cfg, size=args.size)
+        settings["feature_sets"] = args.features
     if args.seeds is not None:
-        if args.seeds < 1:
-            raise MisrewardError(f"--seeds must be >= 1; got {args.seeds}")
-        cfg = replace(cfg, seeds=tuple(range(args.seeds)))
-    if args.teacher:
-        cfg = replace(cfg, teacher=args.teacher)
-    if args.eval_episodes is not None:  # 0 is refused by check_run, not replaced by the default
-        cfg = replace(cfg, eval_episodes=args.eval_episodes)
-    if args.data_source:
-        cfg = replace(cfg, data_source=args.data_source)
-    if args.kl_penalty is not None:
-        cfg = replace(cfg, kl_penalty=args.kl_penalty)
-    for key, steps in (("rl", args.rl_steps), ("expert", args.expert_steps)):
+        check(args.seeds >= 1, f"--seeds must be >= 1; got {args.seeds}")
+        settings["seeds"] = tuple(range(args.seeds))
+    for key in ("expert", "rl") if args.algo else ():  # the preset's envs and kwargs belong to its algorithm
         rl = getattr(cfg, key)
-        if args.algo and args.algo != rl.algo:  # the preset's envs and kwargs belong to its algorithm
-            rl = RLConfig(args.algo, rl.steps, chunk_steps=rl.chunk_steps)
-        cfg = replace(cfg, **{key: replace(rl, steps=rl.steps if steps is None else steps)})
-    reward = cfg.reward
-    if args.hidden is not None:
-        reward = replace(reward, hidden=parse_hidden(args.hidden))
-    if args.lr is not None:
-        reward = replace(reward, lr=args.lr)
-    if args.weight_decay is not None:
-        reward = replace(reward, weight_decay=args.weight_decay)
-    if args.batch_pairs is not None:
-        reward = replace(reward, batch_pairs=args.batch_pairs)
-    if args.no_normalize:
-        reward = replace(reward, normalize=False)
-    return replace(cfg, reward=reward)
+        if args.algo != rl.algo:
+            settings = {key: RLConfig(args.algo, rl.steps, chunk_steps=rl.chunk_steps), **settings}
+    settings.update({f"reward.{k}": v for k, v in reward_settings(args).items()})
+    return apply(cfg, {**settings, **dict(parse_assignment(a) for a in args.set or [])})
 
 
 def run_and_report(cfg: pipeline.PipelineConfig, out: Path, name: str, workers: int = 1, diagnose: bool = False) -> dict:
@@ -66,7 +51,7 @@ def run_and_report(cfg: pipeline.PipelineConfig, out: Path, name: str, workers: 
 
 
 def print_plan(title: str, stages: Path, configs: list, workers: int) -> None:
-    from misreward.studies.plan import plan_configs
+    from misreward.pipeline.plan import plan_configs
 
     lines = plan_configs(stages, configs).lines(stages, workers)
     print("\n".join([title, *lines]))
@@ -101,20 +86,23 @@ def add_run_options(p, preset: str) -> None:
     p.add_argument("--rl-steps", type=int, help="RL steps for PREF and GT")
     p.add_argument("--expert-steps", type=int)
     p.add_argument("--eval-episodes", type=int)
-    p.add_argument("--hidden")
-    p.add_argument("--lr", type=float)
-    p.add_argument("--weight-decay", type=float)
-    p.add_argument("--batch-pairs", type=int, help="pairs per reward-learning step (1: the paper's per-pair SGD)")
-    p.add_argument("--no-normalize", action="store_true", help="do not standardise the reward model's inputs")
+    add_reward_options(p)
     p.add_argument("--data-source", help="preference trajectories: noise (ε-greedy expert, default) or checkpoints "
                                          "(the expert's RL checkpoints, T-REX)")
     p.add_argument("--kl-penalty", type=float, metavar="LAMBDA",
                    help="train PREF on r̂ − λ·logit of a discriminator of RL vs reward-learning data (default 0)")
+    add_set_option(p)
     p.add_argument("--plan", action="store_true", help="print the policies and env steps left to train (and the "
                                                        "core-hours at this cache's measured speed); train nothing")
     p.add_argument("--verify", action="store_true", help="check every reused stage's files against its SHA-256 manifest")
     p.add_argument("--workers", type=int, help="processes training GT and PREF policies at once (default: one per core)")
     p.set_defaults(func=_run)
+
+
+def add_set_option(p) -> None:
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="set any setting by its dotted path, after the other flags (repeatable), e.g. rl.steps=120000, "
+                        "reward.hidden=256,256,256, online.rollouts=5")
 
 
 def parse_factor(text: str) -> tuple[str, list]:
@@ -137,8 +125,9 @@ def _study(args) -> int:
     overrides = dict(parse_factor(f) for f in args.factor or [])
     if args.seeds is not None and args.seeds < 1:
         raise MisrewardError(f"--seeds must be >= 1; got {args.seeds}")
-    settings = {key: {"steps": steps} for key, steps in (("rl", args.rl_steps), ("expert", args.expert_steps))
+    settings = {path: steps for path, steps in (("rl.steps", args.rl_steps), ("expert.steps", args.expert_steps))
                 if steps is not None}
+    settings.update(parse_assignment(a) for a in args.set or [])
     if args.plan:
         from misreward.studies import store
         from misreward.studies.definitions import build_cells, get_study
@@ -175,6 +164,7 @@ def add_study_command(sub) -> None:
     p.add_argument("--no-diagnostics", action="store_true", help="skip EPIC / KL / saliency per cell")
     p.add_argument("--rl-steps", type=int, help="RL steps for PREF and GT in every cell (each task keeps its algorithm)")
     p.add_argument("--expert-steps", type=int, help="RL steps for the expert in every cell")
+    add_set_option(p)
     p.add_argument("--plan", action="store_true", help="print the cells, policies and env steps left to train (and "
                                                        "the core-hours at this cache's measured speed); train nothing")
     p.add_argument("--verify", action="store_true", help="check every reused stage's files against its SHA-256 manifest")

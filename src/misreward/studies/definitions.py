@@ -5,13 +5,16 @@ A study is a list of *blocks*; a block crosses the values of a few *factors* (e.
 and one seed, run by the existing pipeline stages (so experts, datasets, GT policies and rewards are
 cached under ``<out>/stages`` and shared by cells and studies).
 
-Factors (``FACTORS``) and what they change in the preset's ``PipelineConfig``:
+Factors (``FACTORS``) and what they change in the preset's ``PipelineConfig``; each is a dotted
+path (``misreward.overrides``) or a function of the config, and any other dotted path
+(``reward.batch_pairs``, ``online.rollouts``) is a factor too:
 
 - ``task``, ``size``, ``teacher``: the fields of the same name.
 - ``feature_set``: the one feature set of the cell (``full``, ``causal``, ``partial``, ``causal+vel_0``...).
 - ``distractors_kept``: k -> feature set ``causal`` plus the task's first k distractor columns.
-- ``hidden``: reward-model hidden sizes, ``"128x64"`` or ``"linear"``.
-- ``lr``, ``weight_decay``: reward-model optimiser; ``rl_steps``, ``expert_steps``: RL budgets.
+- ``hidden`` (``reward.hidden``): reward-model hidden sizes, ``"128x64"`` or ``"linear"``.
+- ``lr``, ``weight_decay`` (``reward.*``): reward-model optimiser; ``rl_steps``, ``expert_steps``
+  (``rl.steps``, ``expert.steps``): RL budgets.
 - ``data_source`` (noise | checkpoints), ``kl_penalty`` (λ), ``iterations`` (online rounds): the
   appendix's variants, fields of the same name.
 
@@ -29,32 +32,19 @@ from __future__ import annotations
 import itertools
 import json
 import re
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from misreward import pipeline, tasks
 from misreward.artifacts import config_hash, to_jsonable
 from misreward.errors import MisrewardError, check
-from misreward.pipeline import PipelineConfig
+from misreward.pipeline.config import PipelineConfig
+from misreward.overrides import apply, is_path
 
 
 # -- factors -----------------------------------------------------------------------------------
 def hidden_label(hidden) -> str:
     return "x".join(str(h) for h in hidden) if hidden else "linear"
-
-
-def parse_hidden_label(value) -> tuple[int, ...]:
-    if isinstance(value, (list, tuple)):
-        return tuple(int(v) for v in value)
-    text = str(value).strip().lower()
-    if text in ("linear", "", "none"):
-        return ()
-    try:
-        sizes = tuple(int(v) for v in re.split(r"[x,]", text))
-    except ValueError:
-        raise MisrewardError(f"hidden sizes must look like 128x64 or 'linear'; got {value!r}") from None
-    check(all(s > 0 for s in sizes), f"hidden sizes must be positive; got {value!r}")
-    return sizes
 
 
 def distractor_selection(task: str, k: int) -> str:
@@ -65,27 +55,29 @@ def distractor_selection(task: str, k: int) -> str:
     return "+".join(["causal", *distractors[: int(k)]])
 
 
-def _rl(cfg: PipelineConfig, key: str, steps) -> PipelineConfig:
-    rl = getattr(cfg, key)
-    return replace(cfg, **{key: replace(rl, steps=int(steps))})
-
-
+# A factor is a dotted path into PipelineConfig (``misreward.overrides``) or a function of the
+# config and a value; any other dotted path (``reward.batch_pairs``) is a factor as well.
 FACTORS = {
-    "task": lambda cfg, v: replace(cfg, task=str(v)),
-    "size": lambda cfg, v: replace(cfg, size=v),
-    "teacher": lambda cfg, v: replace(cfg, teacher=str(v)),
-    "feature_set": lambda cfg, v: replace(cfg, feature_sets=(str(v),)),
-    "distractors_kept": lambda cfg, v: replace(cfg, feature_sets=(distractor_selection(cfg.task, v),)),
-    "hidden": lambda cfg, v: replace(cfg, reward=replace(cfg.reward, hidden=parse_hidden_label(v))),
-    "lr": lambda cfg, v: replace(cfg, reward=replace(cfg.reward, lr=float(v))),
-    "weight_decay": lambda cfg, v: replace(cfg, reward=replace(cfg.reward, weight_decay=float(v))),
-    "rl_steps": lambda cfg, v: _rl(cfg, "rl", v),
-    "expert_steps": lambda cfg, v: _rl(cfg, "expert", v),
-    "data_source": lambda cfg, v: replace(cfg, data_source=str(v)),
-    "kl_penalty": lambda cfg, v: replace(cfg, kl_penalty=float(v)),
-    "iterations": lambda cfg, v: replace(cfg, iterations=int(v)),
+    "task": "task", "size": "size", "teacher": "teacher",
+    "feature_set": lambda cfg, v: apply(cfg, {"feature_sets": (str(v),)}),
+    "distractors_kept": lambda cfg, v: apply(cfg, {"feature_sets": (distractor_selection(cfg.task, v),)}),
+    "hidden": "reward.hidden", "lr": "reward.lr", "weight_decay": "reward.weight_decay",
+    "rl_steps": "rl.steps", "expert_steps": "expert.steps",
+    "data_source": "data_source", "kl_penalty": "kl_penalty", "iterations": "iterations",
 }
-# Applied first, so that e.g. distractors_kept sees the cell's task.
+
+
+def apply_factor(cfg: PipelineConfig, name: str, value) -> PipelineConfig:
+    factor = FACTORS.get(name, name)
+    return factor(cfg, value) if callable(factor) else apply(cfg, {factor: value})
+
+
+def check_factor(name: str, where: str) -> None:
+    check(name in FACTORS or is_path(PipelineConfig(), name),
+          f"{where}unknown factor {name!r}; known factors: {', '.join(FACTORS)}, or a dotted setting such as reward.batch_pairs")
+
+
+# Applied first, so that e.g. distractors_kept sees the cell's task; dotted-path factors last.
 _ORDER = ["task"] + [f for f in FACTORS if f != "task"]
 
 
@@ -214,7 +206,7 @@ def load_study_file(path) -> Study:
 def validate(study: Study) -> None:
     for i, block in enumerate(study.blocks):
         for name, values in block.factors.items():
-            check(name in FACTORS, f"study {study.name}: unknown factor {name!r}; known factors: {', '.join(FACTORS)}")
+            check_factor(name, f"study {study.name}: ")
             check(isinstance(values, list) and values, f"study {study.name}: factor {name!r} needs a non-empty list of values")
             check(all(isinstance(v, (str, int, float)) for v in values),
                   f"study {study.name}: values of factor {name!r} must be strings or numbers")
@@ -223,17 +215,9 @@ def validate(study: Study) -> None:
 
 
 def apply_base(cfg: PipelineConfig, base: dict) -> PipelineConfig:
-    """Overrides of PipelineConfig fields from JSON (nested RL/reward configs as objects)."""
-    fields = set(PipelineConfig.__dataclass_fields__)
-    unknown = set(base) - fields
-    check(not unknown, f"unknown PipelineConfig fields {', '.join(sorted(unknown))}; known: {', '.join(sorted(fields))}")
-    try:
-        d = asdict(cfg)
-        for k, v in base.items():
-            d[k] = {**d[k], **v} if isinstance(d[k], dict) and isinstance(v, dict) else v
-        return PipelineConfig.from_dict(d)
-    except (TypeError, ValueError) as e:
-        raise MisrewardError(f"bad PipelineConfig override: {e}") from None
+    """Overrides of PipelineConfig settings from JSON: fields, dotted paths, or nested objects for
+    the RL / reward / online configs (which set the fields they name)."""
+    return apply(cfg, base)
 
 
 def build_cells(study: Study, preset: str = "quick", task: str | None = None, seeds: int | None = None,
@@ -242,12 +226,12 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
     """Every cell of a study. ``task`` replaces the study's task (and a ``task`` factor);
     ``overrides`` replaces the values of factors wherever a block crosses them (e.g. to shrink a
     study for a test); ``base`` replaces the preset's config; ``settings`` sets PipelineConfig
-    fields in every cell after the study's own base, in its JSON form (e.g. ``{"rl": {"steps":
-    120000}}`` keeps each task's RL algorithm and changes its budget)."""
+    settings in every cell after the study's own base, as dotted paths or in JSON form (``{"rl.steps":
+    120000}`` or ``{"rl": {"steps": 120000}}`` keeps each task's RL algorithm and changes its budget)."""
     validate(study)
     overrides = overrides or {}
     for name in overrides:
-        check(name in FACTORS, f"unknown factor {name!r} in overrides; known factors: {', '.join(FACTORS)}")
+        check_factor(name, "overrides: ")
     # An override of a factor no block crosses would be silently ignored: say so instead.
     uncrossed = set(overrides) - {k for b in study.blocks for k in b.factors} - {"feature_set"}
     check(not uncrossed, f"study {study.name} does not cross {', '.join(sorted(uncrossed))}: --factor only replaces "
@@ -274,12 +258,12 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
         if task is not None and "task" in factors:
             factors["task"] = [task]
         default_task = task or study.task or cfg0.task
-        names = [n for n in _ORDER if n in factors]
+        names = [n for n in _ORDER if n in factors] + [n for n in factors if n not in FACTORS]
         for values in itertools.product(*(factors[n] for n in names)):
             combo = dict(zip(names, values))
             cfg = config_for(combo.get("task", default_task))
             for n in names:
-                cfg = FACTORS[n](cfg, combo[n])
+                cfg = apply_factor(cfg, n, combo[n])
             pipeline.check_run(cfg)  # unknown feature sets, teachers, bad sizes and budgets fail before any training
             ordered = {n: combo[n] for n in [*block.factors, *factors] if n in combo}  # the study's order, for labels
             for seed in seed_list:

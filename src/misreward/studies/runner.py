@@ -1,6 +1,7 @@
 """Run a study's cells: in-process (``workers=0``) or as Ray tasks (local cluster by default, or
-``address`` to join one). Shared stages (experts, then datasets and GT policies) run first so
-that cells do not race to build them; a failed job is retried once and then recorded without
+``address`` to join one). The stages several cells read (found by stage name in the cells' stage
+graphs: experts, datasets, GT policies, ...) and population-backend policies run first, each once,
+so that cells do not race to build them; a failed job is retried once and then recorded without
 stopping the others; finished cells (a result file in the store) are skipped on rerun."""
 
 from __future__ import annotations
@@ -11,15 +12,20 @@ import os
 import sys
 import time
 import traceback
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from misreward import pipeline
-from misreward.artifacts import to_jsonable
+from misreward.artifacts import is_done
 from misreward.errors import MisrewardError
 from misreward.evaluation.rows import CellRow, RunRow
 from misreward.evaluation.table import verdict
-from misreward.pipeline import PipelineConfig
+from misreward.pipeline.config import PipelineConfig
+from misreward.pipeline.graph import Node, graph
+from misreward.pipeline.run import is_population, next_wave, policy_job
+from misreward.policy.population.groups import split
+from misreward.policy.population.stages import PolicyJob, train_population
 from misreward.studies import store
 from misreward.studies.definitions import Cell, Study, build_cells, get_study, hidden_label
 from misreward.validation import check_value
@@ -29,76 +35,63 @@ RETRIES = 1  # a failed job is retried this many times before it is reported
 
 
 # -- the jobs (top-level functions: Ray pickles them by reference) ---------------------------
-def _expert_job(cfg_dict: dict, out: str) -> dict:
-    cfg = PipelineConfig.from_dict(cfg_dict)
-    stages = Path(out) / "stages"
-    expert_dir = pipeline.policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
-    pipeline.evaluation_stage(stages, cfg.task, expert_dir, cfg.eval_episodes, 0)
-    return {"expert": str(expert_dir)}
+def _node_job(node: Node, out: str, dirs: dict[str, Path]) -> dict:
+    """One stage that several cells read (or that trains in a population), from its inputs' directories."""
+    return {node.key: str(node.run(Path(out) / "stages", dirs))}
 
 
-def _checkpoints_job(cfg_dict: dict, out: str) -> dict:
-    """The expert's training again, saving the RL checkpoints of the T-REX data source."""
-    cfg = PipelineConfig.from_dict(cfg_dict)
-    stages = Path(out) / "stages"
-    return {"checkpoints": str(pipeline.policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed,
-                                                     checkpoints=pipeline.CHECKPOINTS))}
+def _population_job(jobs: list[PolicyJob], out: str) -> dict:
+    """GT and PREF policies of several cells trained as one population (``policy.population``)."""
+    return {f"policies/{d.name}": str(d) for d in train_population(jobs)}
 
 
-def _shared_job(cfg_dict: dict, out: str) -> dict:
-    """The seed's dataset and GT policy (+ evaluation) of a cell's config."""
-    cfg = PipelineConfig.from_dict(cfg_dict)
-    stages = Path(out) / "stages"
-    seed = cfg.seeds[0]
-    expert_dir = pipeline.policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
-    dataset_dir = pipeline.dataset_stage(stages, cfg, expert_dir, seed)
-    if cfg.rl.resolved().backend == "population":  # its GT policy trains in a population, later
-        return {"dataset": str(dataset_dir)}
-    gt_dir = pipeline.policy_stage(stages, cfg.task, cfg.rl, seed)
-    pipeline.evaluation_stage(stages, cfg.task, gt_dir, cfg.eval_episodes, seed)
-    return {"dataset": str(dataset_dir), "gt": str(gt_dir)}
+def shared_nodes(cells: list[Cell]) -> dict[str, Node]:
+    """The stages of the cells' graphs that more than one cell reads, and every population-backend
+    policy (trained together across cells), with the stages they read; each after its inputs."""
+    graphs = [graph(c.cfg) for c in cells]
+    uses = Counter(key for g in graphs for key in g.nodes)
+    nodes: dict[str, Node] = {}
+    for g in graphs:
+        for key, node in g.nodes.items():
+            nodes.setdefault(key, node)
+    keep = {key for key, node in nodes.items() if uses[key] > 1 or is_population(node)}
+    todo = list(keep)
+    while todo:  # and what they read
+        for dep in nodes[todo.pop()].deps:
+            if dep not in keep:
+                keep.add(dep)
+                todo.append(dep)
+    return {key: node for key, node in nodes.items() if key in keep}
 
 
-def _reward_job(cfg_dict: dict, out: str) -> dict:
-    """A cell's reward stage, before its PREF policy trains in a population."""
-    cfg = PipelineConfig.from_dict(cfg_dict)
-    stages = Path(out) / "stages"
-    expert_dir = pipeline.policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
-    dataset_dir = pipeline.dataset_stage(stages, cfg, expert_dir, cfg.seeds[0])
-    return {"reward": str(pipeline.reward_stage(stages, cfg, dataset_dir, cfg.feature_sets[0], cfg.seeds[0]))}
+def _build_shared(cells: list[Cell], out: Path, runner, slots: int, study: str, stream) -> None:
+    """Build the shared stages wave by wave (``pipeline.run.next_wave``), each stage by one job, so
+    that no two cells race to build one. Failures are only logged: a stage that reads a failed one
+    is left to the cells, which rebuild what they need and report their own failure."""
+    nodes, stages = shared_nodes(cells), out / "stages"
+    dirs = {key: node.directory(stages) for key, node in nodes.items() if is_done(node.directory(stages))}
+    failed: set[str] = set()
+    while wave := next_wave(nodes, set(dirs), failed):
+        if is_population(wave[0]):
+            groups = split([policy_job(n, stages, dirs) for n in wave], slots)
+            jobs = [Job(f"population {i}", _population_job, (group, str(out)), is_cell=False) for i, group in enumerate(groups)]
+            phase = "populations"
+        else:
+            jobs = [Job(n.key, _node_job, (n, str(out), {d: dirs[d] for d in n.deps}), is_cell=False) for n in wave]
+            phase = "shared " + ", ".join(dict.fromkeys(n.role for n in wave))
+        p = Progress(study, len(jobs), stream)
 
+        def done_fn(job, res, p=p):
+            p.done += 1
+            dirs.update({k: Path(v) for k, v in res.items()})
 
-def _population_job(jobs: list, out: str) -> dict:
-    """GT and PREF policies of several cells trained as one population (``policy.population``);
-    a PREF policy whose reward stage failed is left to its cell, which reports the failure."""
-    from misreward.artifacts import is_done
-    from misreward.policy.population.stages import train_population
+        def fail_fn(job, p=p):
+            p.failed += 1
+            log.warning("shared stage %s failed: %s", job.name, job.error)
 
-    ready = [job for job in jobs if job.reward_dir is None or is_done(job.reward_dir)]
-    return {"policies": [str(d) for d in train_population(ready)] if ready else []}
-
-
-def _populations(cells: list[Cell], out: Path, processes: int) -> dict:
-    """The population phase's jobs: every population-backend GT and PREF policy of ``cells``,
-    grouped into populations (``groups.split``) so that ``processes`` runner slots all get one."""
-    from misreward.policy.population.groups import split
-
-    jobs = [job for c in cells if c.cfg.rl.resolved().backend == "population"
-            for job in pipeline.population_jobs(out / "stages", c.cfg)]
-    return {str(i): (_population_job, group) for i, group in enumerate(split(jobs, processes))} if jobs else {}
-
-
-def _penalty_base_job(cfg_dict: dict, out: str) -> dict:
-    """What every KL-penalised cell of a reward builds on: the unpenalised PREF policy, its
-    rollouts and the discriminator (one RL run, not one per λ)."""
-    cfg = PipelineConfig.from_dict(cfg_dict)
-    stages = Path(out) / "stages"
-    seed = cfg.seeds[0]
-    expert_dir = pipeline.policy_stage(stages, cfg.task, cfg.expert, cfg.expert_seed)
-    dataset_dir = pipeline.dataset_stage(stages, cfg, expert_dir, seed)
-    reward_dir = pipeline.reward_stage(stages, cfg, dataset_dir, cfg.feature_sets[0], seed)
-    pref_dir = pipeline.policy_stage(stages, cfg.task, cfg.rl, seed, reward_dir)
-    return {"discriminator": str(pipeline.penalty_discriminator(stages, cfg, dataset_dir, pref_dir, seed))}
+        runner(jobs, p, phase, done_fn, fail_fn)
+        p.show(phase)
+        failed.update(n.key for n in wave if n.key not in dirs)  # the failed jobs' stages
 
 
 def _cell_job(cell_dict: dict, out: str, diagnostics: dict | None) -> dict:
@@ -321,37 +314,8 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
         runner = lambda jobs, p, phase, d, f: _run_ray(jobs, p, phase, d, f, cpus_per_cell, workers)  # noqa: E731
         slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1) // cpus_per_cell))
 
-    # 1. shared stages: experts (and the checkpointed re-runs of their training), then each seed's
-    # dataset and GT policy, then the unpenalised PREF policies that KL-penalised cells start
-    # from; for the population backend, the cells' rewards and then all their GT and PREF policies
-    # as populations. Each phase's jobs build disjoint stages. Failures here are only logged: the
-    # cells rebuild what they need and report their own failure.
-    experts, shared, penalty_bases, rewards = {}, {}, {}, {}
-    for c in todo:
-        d = to_jsonable(c.cfg)
-        expert_key = [c.cfg.task, d["expert"], c.cfg.expert_seed]
-        experts.setdefault(json.dumps([*expert_key, c.cfg.eval_episodes], sort_keys=True), (_expert_job, d))
-        if c.cfg.data_source == "checkpoints":
-            experts.setdefault(json.dumps(["checkpoints", *expert_key], sort_keys=True), (_checkpoints_job, d))
-        shared.setdefault(json.dumps([c.cfg.task, d["expert"], d["rl"], d["size"], d["n_val"], d["n_test"], d["epsilons"],
-                                      c.cfg.eval_episodes, c.seed], sort_keys=True), (_shared_job, d))
-        if c.cfg.kl_penalty:
-            penalty_bases.setdefault(json.dumps({**d, "kl_penalty": 0}, sort_keys=True), (_penalty_base_job, d))
-        if c.cfg.rl.resolved().backend == "population":
-            for job in pipeline.population_jobs(out / "stages", c.cfg):
-                if job.reward_dir is not None:
-                    rewards.setdefault(job.reward_dir.name, (_reward_job, d))
-    warn = lambda job: log.warning("shared stage %s failed: %s", job.name, job.error)  # noqa: E731
-    for phase, configs in (("experts", experts), ("datasets and GT", shared), ("unpenalised PREF", penalty_bases),
-                           ("rewards", rewards), ("populations", _populations(todo, out, slots))):
-        if not configs:
-            continue
-        jobs = [Job(f"{phase} {i}", fn, (d, str(out)), is_cell=False) for i, (fn, d) in enumerate(configs.values())]
-        p = Progress(study.name, len(jobs), stream)
-        done_fn = lambda job, res, p=p: setattr(p, "done", p.done + 1)  # noqa: E731
-        fail_fn = lambda job, p=p: (setattr(p, "failed", p.failed + 1), warn(job))  # noqa: E731
-        runner(jobs, p, phase, done_fn, fail_fn)
-        p.show(phase)
+    # 1. the stages several cells share (and population-backend policies), built once each
+    _build_shared(todo, out, runner, slots, study.name, stream)
 
     # 2. the cells
     progress = Progress(study.name, len(todo), stream)

@@ -24,9 +24,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from misreward import pipeline, tasks
+from misreward import tasks
 from misreward.artifacts import atomic_file, is_done, read_json, run_stage, stage_dir, write_json
 from misreward.errors import MisrewardError, check
+from misreward.policy.stage_config import policy_config
 from misreward.policy.algorithms import RLConfig
 from misreward.policy.population import ppo, sac
 from misreward.policy.population.common import Member, MemberPolicy, load_record
@@ -52,9 +53,9 @@ class PolicyJob:
     discriminator_dir: Path | None = None
 
     def config(self) -> dict:
-        return pipeline.policy_config(self.task, self.rl, self.seed, self.reward_dir.name if self.reward_dir else None,
-                                      kl_penalty=self.kl_penalty,
-                                      discriminator=self.discriminator_dir.name if self.kl_penalty else None)
+        return policy_config(self.task, self.rl, self.seed, self.reward_dir.name if self.reward_dir else None,
+                             kl_penalty=self.kl_penalty,
+                             discriminator=self.discriminator_dir.name if self.kl_penalty else None)
 
     @property
     def directory(self) -> Path:

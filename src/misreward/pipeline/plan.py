@@ -11,9 +11,9 @@ import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from misreward import pipeline
-from misreward.artifacts import config_hash, is_done, read_json, stage_dir
-from misreward.pipeline import PipelineConfig
+from misreward.artifacts import is_done, read_json
+from misreward.pipeline.config import PipelineConfig
+from misreward.pipeline.graph import graph
 
 
 @dataclass
@@ -99,14 +99,16 @@ def measured_rate(stages: Path, task: str, algo: str, backend: str = "sb3") -> t
     return (statistics.median(rates) if rates else None), len(rates), sizes
 
 
-def _add_policy(plan: Plan, stages: Path, role: str, config: dict, stage: str = "policies") -> str:
-    name = config_hash(config)
-    if name not in plan.policies:
-        directory = stage_dir(stages, stage, config)
-        steps = int(config["rl"].steps)
-        done = steps if is_done(directory) else _pieces_done(directory)
-        plan.policies[name] = PolicyPlan(role, config["task"], config["rl"].algo, steps, done, directory, config["rl"].backend)
-    return name
+def add_config(plan: Plan, stages: Path, cfg: PipelineConfig) -> None:
+    """Add the policies and reward models of ``cfg``'s graph to ``plan`` (a stage already there keeps its role)."""
+    for node in graph(cfg).nodes.values():
+        directory = node.directory(stages)
+        if node.kind == "rewards":
+            plan.rewards.setdefault(node.name, is_done(directory))
+        elif node.kind in ("policies", "rounds") and node.name not in plan.policies:
+            rl = node.config["rl"]
+            done = rl.steps if is_done(directory) else _pieces_done(directory)
+            plan.policies[node.name] = PolicyPlan(node.role, node.config["task"], rl.algo, int(rl.steps), done, directory, rl.backend)
 
 
 def _pieces_done(directory: Path) -> int:
@@ -114,36 +116,8 @@ def _pieces_done(directory: Path) -> int:
     return sum(int(p["steps"]) for p in read_json(record)) if record.exists() else 0
 
 
-def add_config(plan: Plan, stages: Path, cfg: PipelineConfig) -> None:
-    """Add the stages of every seed and feature set of ``cfg`` to ``plan``."""
-    from misreward import iterative  # builds on pipeline; imported here like pipeline.run does
-
-    stages = Path(stages)
-    expert = _add_policy(plan, stages, "expert", pipeline.policy_config(cfg.task, cfg.expert, cfg.expert_seed))
-    checkpoints = None
-    if cfg.data_source == "checkpoints":
-        checkpoints = _add_policy(plan, stages, "expert",
-                                  pipeline.policy_config(cfg.task, cfg.expert, cfg.expert_seed, checkpoints=pipeline.CHECKPOINTS))
-    for seed in cfg.seeds:
-        dataset = config_hash(pipeline.dataset_config(cfg, expert, seed, checkpoints))
-        _add_policy(plan, stages, "GT", pipeline.policy_config(cfg.task, cfg.rl, seed))  # may be the expert itself
-        for fs in cfg.feature_sets:
-            reward_cfg = pipeline.reward_config(cfg, dataset, fs, seed)
-            reward = config_hash(reward_cfg)
-            plan.rewards[reward] = is_done(stage_dir(stages, "rewards", reward_cfg))
-            pref = _add_policy(plan, stages, "PREF", pipeline.policy_config(cfg.task, cfg.rl, seed, reward))
-            if cfg.kl_penalty:
-                rollouts = config_hash(pipeline.evaluation_config(pref, cfg.eval_episodes, seed))
-                disc = config_hash(pipeline.discriminator_config(dataset, rollouts, seed))
-                pref = _add_policy(plan, stages, "PREF λ", pipeline.policy_config(
-                    cfg.task, cfg.rl, seed, reward, kl_penalty=cfg.kl_penalty, discriminator=disc))
-            previous_reward, previous_policy = reward, pref
-            for k in range(1, cfg.iterations + 1):
-                round_cfg = iterative.round_config(cfg, fs, seed, k, previous_reward, previous_policy)
-                previous_reward = previous_policy = _add_policy(plan, stages, "round", round_cfg, "rounds")
-
-
 def plan_configs(stages: Path, configs: list[PipelineConfig]) -> Plan:
+    """The plan of every config's graph, shared stages counted once."""
     plan = Plan()
     for cfg in configs:
         add_config(plan, stages, cfg)

@@ -1,0 +1,201 @@
+"""A run's configuration, its presets, and the config of every stage as a pure function of the
+names of the stages it builds on, so the graph (``pipeline.graph``) and a plan know every stage
+directory before anything runs. A stage's directory is named by its config's hash: a key added
+here only when used (``checkpoints``, ``kl_penalty``, ``stochastic``) keeps older stages' names.
+"""
+
+from __future__ import annotations
+
+from copy import deepcopy
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from misreward import recipes, tasks, teachers
+from misreward.data.pairs import size_to_count
+from misreward.errors import MisrewardError, check
+from misreward.overrides import apply
+from misreward.policy.algorithms import RLConfig, check_compatible
+from misreward.policy.stage_config import policy_config  # noqa: F401  (the policy stages' config, beside the others here)
+from misreward.reward.train import RewardConfig
+from misreward.validation import check_config
+
+SPLITS = ("train", "val", "test")
+DATA_SOURCES = ("noise", "checkpoints")
+CHECKPOINTS = 6  # T-REX source: snapshots of the expert's training, the initial policy to the final one
+DISCRIMINATOR_TRAJECTORIES = 50  # per side, for the KL penalty's discriminator (the paper's KL diagnostic uses 50)
+
+
+@dataclass
+class OnlineConfig:
+    """Each round of the online loop (``iterations`` > 0; see ``pipeline.online``). Paper (Reacher,
+    SAC): 10 rollouts, 10 reward epochs and 100 RLlib iterations of 400 steps, i.e. 40k RL steps per
+    round, 4% of its 1M offline steps, for 50 rounds."""
+
+    rollouts: int = 10  # trajectories of the current policy labelled per round (paper: 10)
+    reward_epochs: int = 10  # reward fine-tuning epochs per round (paper: 10)
+    rl_fraction: float = 0.04  # RL fine-tuning steps per round, as a fraction of rl.steps (paper: 40k / 1M)
+
+    def round_steps(self, rl_steps: int) -> int:
+        """The RL steps of one round for an offline budget of ``rl_steps``; one-line errors for bad settings."""
+        check(int(self.rollouts) == self.rollouts >= 1, f"online.rollouts must be an integer >= 1; got {self.rollouts}")
+        check(int(self.reward_epochs) == self.reward_epochs >= 1, f"online.reward_epochs must be an integer >= 1; got {self.reward_epochs}")
+        steps = int(round(self.rl_fraction * rl_steps)) if np.isfinite(self.rl_fraction) else 0
+        check(steps >= 1, f"online.rl_fraction={self.rl_fraction} of rl.steps={rl_steps} gives {steps} RL steps per round; "
+                          f"raise it so that a round fine-tunes the policy")
+        return steps
+
+
+@dataclass
+class PipelineConfig:
+    task: str = "reacher"
+    feature_sets: tuple[str, ...] = ("full", "causal")
+    size: str = "L"  # S / M / L or a number of training trajectories
+    n_val: int = 60
+    n_test: int = 60
+    epsilons: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+    teacher: str = "oracle"
+    seeds: tuple[int, ...] = (0,)
+    expert: RLConfig = field(default_factory=RLConfig)
+    expert_seed: int = 0
+    rl: RLConfig = field(default_factory=RLConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    eval_episodes: int = 100
+    # The paper's appendix variants; the defaults are the main study and leave stage hashes as they were.
+    data_source: str = "noise"  # noise (ε-greedy expert) | checkpoints (T-REX: the expert's RL checkpoints)
+    kl_penalty: float = 0.0  # λ: PREF trains on r̂ − λ·logit of a discriminator of RL vs reward-learning data
+    iterations: int = 0  # rounds of the appendix's online loop after PREF (0: offline only)
+    online: OnlineConfig = field(default_factory=OnlineConfig)  # the settings of each round
+
+    @staticmethod
+    def from_dict(d: dict) -> "PipelineConfig":
+        d = dict(d)
+        d["expert"], d["rl"] = RLConfig(**d["expert"]), RLConfig(**d["rl"])
+        d["reward"] = RewardConfig(**{**d["reward"], "hidden": tuple(d["reward"]["hidden"])})
+        d["online"] = OnlineConfig(**d.get("online", {}))  # configs saved before the field lack it
+        for k in ("feature_sets", "epsilons", "seeds"):
+            d[k] = tuple(d[k])
+        return PipelineConfig(**d)
+
+
+PRESETS = {
+    # The demo: one seed, size M, SAC for 80k steps, where Reacher training success already
+    # reaches 0.81-0.84 in all three seeds of docs/results.md; the expert is the GT policy, so three
+    # RL runs in all, 12.4 min on 2 cores.
+    "quick": PipelineConfig(size="M", expert=RLConfig("sac", 80_000), rl=RLConfig("sac", 80_000), eval_episodes=50),
+    # The README's demo: the quick budget with the paper's per-pair reward training, where the
+    # distractor reward pays for holding the arm still (PREF success 0.10 vs GT 0.86), next to the
+    # causal features; docs/results.md has its 3 seeds and why removing distractors is not enough.
+    "demo": PipelineConfig(size="M", expert=RLConfig("sac", 80_000),
+                           rl=RLConfig("sac", 80_000), eval_episodes=50,
+                           reward=RewardConfig(**recipes.REWARD_RECIPES["paper"])),
+    # The paper's setting (Reacher): size L, SAC, 1M RL steps, 3 seeds. Each policy takes ~45 min
+    # on a core here, so it trains in resumable pieces of 250k steps (replay buffer carried on).
+    "paper": PipelineConfig(size="L", seeds=(0, 1, 2), expert=RLConfig("sac", 1_000_000, chunk_steps=250_000),
+                            rl=RLConfig("sac", 1_000_000, chunk_steps=250_000), eval_episodes=100),
+}
+
+
+# Presets that are another preset trained with named recipes (``misreward.recipes``):
+# name -> (base preset, reward recipe, RL recipe, expert's RL recipe).
+RECIPE_PRESETS = {
+    "paper-exact": ("paper", "paper", "paper", "ours"),
+    # The demo's experiment as populations: its expert and data (cached by the demo) are shared.
+    "demo-population": ("demo", "paper", "population", "ours"),
+    # The paper's budget (3 seeds, 1M steps, size L) as populations, the expert included: the
+    # expert trains with the GT policies, then the six PREF policies as two populations of three.
+    "paper-population": ("paper", "paper", "population", "population"),
+}
+
+
+def preset_names() -> list[str]:
+    return sorted([*PRESETS, *RECIPE_PRESETS])
+
+
+def preset(name: str, task: str | None = None, reward_recipe: str | None = None, rl_recipe: str | None = None,
+           **overrides) -> PipelineConfig:
+    """A preset's config; with ``task``, the task's own RL for that preset (``TaskSpec.rl_presets``).
+
+    ``reward_recipe`` / ``rl_recipe`` (``misreward.recipes``) change how the reward model and the
+    PREF / GT policies are trained; the expert keeps the preset's RL, so recipes share its data.
+    An RL recipe applies to the algorithms it defines (``paper-exact`` leaves the assistive tasks'
+    PPO, already the paper's, as it is; naming ``rl_recipe`` for another algorithm is an error).
+    ``overrides``: fields or dotted paths (``**{"rl.steps": 5000}``), set last (``misreward.overrides``).
+    """
+    base, default_reward, default_rl, expert_rl = RECIPE_PRESETS.get(name, (name, "ours", "ours", "ours"))
+    if base not in PRESETS:
+        raise MisrewardError(f"unknown preset {name!r}; use one of {', '.join(preset_names())}")
+    cfg = PRESETS[base]
+    if task is not None:
+        rl = tasks.get(task).rl_presets.get(base)  # the task's whole RL config replaces the preset's
+        cfg = apply(cfg, {"task": task, **({"expert": RLConfig(**deepcopy(rl)), "rl": RLConfig(**deepcopy(rl))} if rl else {})})
+    cfg = apply(cfg, {f"reward.{k}": v for k, v in recipes.reward_recipe(reward_recipe or default_reward).items()})
+    rl_name = rl_recipe or default_rl
+    if rl_recipe is not None or cfg.rl.algo in recipes.RL_RECIPES[rl_name]:
+        cfg = apply(cfg, {f"rl.{k}": v for k, v in recipes.rl_recipe(rl_name, cfg.rl.algo).items()})
+    if cfg.expert.algo in recipes.RL_RECIPES[expert_rl]:
+        cfg = apply(cfg, {f"expert.{k}": v for k, v in recipes.rl_recipe(expert_rl, cfg.expert.algo).items()})
+    return apply(cfg, overrides)
+
+
+def check_variants(cfg: PipelineConfig) -> None:
+    """One-line errors for the appendix variants' fields (also checked by studies before any cell runs)."""
+    check(cfg.data_source in DATA_SOURCES, f"unknown data source {cfg.data_source!r}; use one of {', '.join(DATA_SOURCES)}")
+    check(isinstance(cfg.kl_penalty, (int, float)) and np.isfinite(cfg.kl_penalty) and cfg.kl_penalty >= 0,
+          f"kl_penalty must be a finite number >= 0; got {cfg.kl_penalty}")
+    check(int(cfg.iterations) == cfg.iterations and cfg.iterations >= 0, f"iterations must be an integer >= 0; got {cfg.iterations}")
+    if cfg.iterations:
+        cfg.online.round_steps(cfg.rl.steps)
+    population = "the population backend trains GT and PREF policies from scratch; {} needs backend='sb3'"
+    if cfg.rl.resolved().backend == "population":
+        check(not cfg.iterations, population.format("the online loop (iterations), which fine-tunes a policy,"))
+    if cfg.expert.resolved().backend == "population":
+        check(cfg.data_source != "checkpoints", population.format("data_source='checkpoints' (the expert's RL checkpoints)"))
+
+
+def check_run(cfg: PipelineConfig) -> None:
+    """Fail on bad names, sizes and ranges before any training (one line; see ``validation.RULES``)."""
+    check_config(cfg)
+    spec = tasks.get(cfg.task)
+    for fs in cfg.feature_sets:
+        spec.resolve(fs)
+    size_to_count(cfg.size)
+    teachers.parse(cfg.teacher)
+    check_variants(cfg)
+    for rl in (cfg.expert, cfg.rl):
+        check_compatible(cfg.task, rl.resolved().algo)
+
+
+# -- stage configs: pure functions of the names (directory names) of the stages they build on --
+def evaluation_config(policy: str, n_episodes: int, seed: int, stochastic: bool = False) -> dict:
+    config = {"policy": policy, "n_episodes": n_episodes, "seed": seed}
+    if stochastic:  # only then: deterministic evaluations keep their hashes
+        config["stochastic"] = True
+    return config
+
+
+def dataset_config(cfg: PipelineConfig, expert: str, seed: int, checkpoints: str | None = None) -> dict:
+    counts = {"train": size_to_count(cfg.size), "val": cfg.n_val, "test": cfg.n_test}
+    config = {"task": cfg.task, "expert": expert, "epsilons": cfg.epsilons, "counts": counts, "seed": seed}
+    if checkpoints is not None:
+        config.update(source="checkpoints", checkpoints=checkpoints)
+    return config
+
+
+def discriminator_config(dataset: str, rollouts: str, seed: int) -> dict:
+    return {"dataset": dataset, "rollouts": rollouts, "trajectories": DISCRIMINATOR_TRAJECTORIES, "seed": seed}
+
+
+def reward_config(cfg: PipelineConfig, dataset: str, feature_set: str, seed: int) -> dict:
+    spec = tasks.get(cfg.task)
+    names = [spec.columns[i] for i in spec.resolve(feature_set)]
+    return {"dataset": dataset, "features": names, "reward": cfg.reward, "teacher": cfg.teacher, "seed": seed}
+
+
+def round_config(cfg: PipelineConfig, feature_set: str, seed: int, k: int, previous_reward: str,
+                 previous_policy: str) -> dict:
+    """Online round ``k``'s stage config, keyed by the previous round's (or the offline) stage names."""
+    steps = cfg.online.round_steps(cfg.rl.steps)  # the round's RL budget goes in its "rl" config
+    return {"previous_reward": previous_reward, "previous_policy": previous_policy, "round": k, "task": cfg.task,
+            "features": feature_set, "teacher": cfg.teacher, "seed": seed, "rollouts": cfg.online.rollouts,
+            "reward": replace(cfg.reward, max_epochs=cfg.online.reward_epochs), "rl": replace(cfg.rl.resolved(), steps=steps)}

@@ -1,0 +1,142 @@
+"""Execute a run's stage graph (``pipeline.graph``) and write its Table 1: ``run(cfg, root, name)``.
+
+Stages build in waves, each of the stages whose inputs are all built. Policies of the population
+backend wait until nothing else can be built, and then every ready one trains at once, grouped
+into populations by task and RL config (``policy.population.groups``): the expert with the GT
+policies that share its RL, later every PREF policy with the GT policies not yet trained. A
+stage's result does not depend on its wave or its population, only on its config.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from misreward import tasks
+from misreward.artifacts import is_done, read_json, write_json
+from misreward.data.trajectories import Trajectories
+from misreward.errors import check
+from misreward.evaluation.policy_eval import learned_returns
+from misreward.evaluation.rows import RunRow
+from misreward.evaluation.table import aggregate
+from misreward.pipeline.config import PipelineConfig, check_run
+from misreward.pipeline.graph import Branch, Graph, Node, graph
+from misreward.pipeline.online import history_entry
+from misreward.policy.kl_penalty import PenalizedReward
+from misreward.policy.population.groups import train_groups
+from misreward.policy.population.stages import PolicyJob
+from misreward.reward.discriminator import Discriminator
+from misreward.reward.model import RewardModel
+
+log = logging.getLogger("misreward")
+
+
+def is_population(node: Node) -> bool:
+    return node.kind == "policies" and node.config["rl"].backend == "population"
+
+
+def next_wave(nodes: dict[str, Node], built: set[str], failed: set[str] = frozenset()) -> list[Node]:
+    """The unbuilt nodes whose inputs are all built: those of the SB3 world first, the population
+    policies only once nothing else is ready (so that as many as possible train together). A node
+    that reads a failed one is never ready."""
+    ready = [n for k, n in nodes.items() if k not in built and k not in failed and all(d in built for d in n.deps)]
+    return [n for n in ready if not is_population(n)] or ready
+
+
+def policy_job(node: Node, stages: Path, dirs: dict[str, Path]) -> PolicyJob:
+    """A population-backend policy node as the job ``train_population`` takes."""
+    c, read = node.config, {arg: dirs[key] for arg, key in node.inputs.items()}  # reward_dir, discriminator_dir
+    return PolicyJob(Path(stages), c["task"], c["rl"], c["seed"], kl_penalty=c.get("kl_penalty", 0.0), **read)
+
+
+def _run_node(node: Node, stages: str, dirs: dict[str, Path]) -> Path:
+    return node.run(Path(stages), dirs)
+
+
+def execute(nodes: dict[str, Node], stages: Path, workers: int = 1) -> dict[str, Path]:
+    """Build every node (finished stages are found, not rebuilt); node key -> stage directory.
+
+    ``workers`` > 1 builds a wave's stages in that many processes (spawned, one torch thread each)."""
+    dirs: dict[str, Path] = {}
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) if workers > 1 else None
+    try:
+        while wave := next_wave(nodes, set(dirs)):
+            if is_population(wave[0]):
+                train_groups([policy_job(n, stages, dirs) for n in wave], workers)
+            todo = [n for n in wave if not is_done(n.directory(stages))]
+            if pool is not None and len(todo) > 1:
+                for node, job in [(n, pool.submit(_run_node, n, str(stages), dirs)) for n in todo]:
+                    dirs[node.key] = job.result()  # the first failure is raised here; finished stages stay cached
+            for node in wave:  # the finished ones (and in one process, the rest) in order
+                dirs[node.key] = dirs.get(node.key) or node.run(stages, dirs)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return dirs
+
+
+def _random_return(test: Trajectories) -> float:
+    random = test.source == 1.0
+    return float(test.returns()[random].mean()) if random.any() else float(test.returns().min())
+
+
+def row(cfg: PipelineConfig, b: Branch, dirs: dict[str, Path]) -> dict:
+    """The Table-1 row of a branch: reward accuracies, learned and true returns of PREF and GT."""
+    d = {k: dirs[getattr(b, k)] for k in ("dataset", "reward", "pref", "gt", "pref_eval", "gt_eval",
+                                          "pref_eval_stoch", "gt_eval_stoch")}
+    metrics = read_json(d["reward"] / "metrics.json")
+    model = RewardModel.load(d["reward"])
+    columns = tasks.get(cfg.task).resolve(model.feature_names)
+    pref, gt, pref_s, gt_s = (Trajectories.load(d[k] / "rollouts.npz") for k in ("pref_eval", "gt_eval", "pref_eval_stoch", "gt_eval_stoch"))
+    # The return PREF optimised: r̂ − λ·logit_D with the penalty, else r̂ itself.
+    disc = dirs[b.discriminator] if b.discriminator else None
+    penalized = PenalizedReward(model, columns, Discriminator.load(disc), cfg.kl_penalty) if disc else None
+    objective = lambda t: penalized.returns(t.features, t.mask) if penalized else learned_returns(model, t, columns)  # noqa: E731
+    history = [history_entry(cfg.task, k, *(dirs[key] for key in keys)) for k, keys in enumerate(b.rounds)]
+    return RunRow(
+        feature_set=b.feature_set, seed=b.seed,
+        train_acc=metrics["train_accuracy"], val_acc=metrics["val_accuracy"], test_acc=metrics["test_accuracy"],
+        learned_pref=float(learned_returns(model, pref, columns).mean()),
+        learned_gt=float(learned_returns(model, gt, columns).mean()),
+        objective_pref=float(objective(pref).mean()), objective_gt=float(objective(gt).mean()),
+        true_pref=float(pref.returns().mean()), true_gt=float(gt.returns().mean()),
+        success_pref=float(pref.success.mean()), success_gt=float(gt.success.mean()),
+        learned_pref_stoch=float(learned_returns(model, pref_s, columns).mean()),
+        learned_gt_stoch=float(learned_returns(model, gt_s, columns).mean()),
+        true_pref_stoch=float(pref_s.returns().mean()), true_gt_stoch=float(gt_s.returns().mean()),
+        success_pref_stoch=float(pref_s.success.mean()), success_gt_stoch=float(gt_s.success.mean()),
+        random_return=_random_return(Trajectories.load(d["dataset"] / "test.npz")),
+        mislabel_rate=metrics["labelling"]["mislabel_rate"],
+        stages={**{k: str(v) for k, v in d.items()}, **({"discriminator": str(disc)} if disc else {})},
+        history=history or None,  # the online loop's rounds; the row reports the last one
+    ).to_dict()
+
+
+def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "run", workers: int = 1) -> dict:
+    """Run the pipeline for every feature set and seed; write ``root/runs/name/results.json``.
+
+    ``workers`` > 1 builds independent stages (the seeds' GT and PREF policies, their rewards and
+    evaluations) in that many processes at once, and splits populations over them; the results are
+    the same stages, so the same numbers."""
+    root = Path(root)
+    stages = root / "stages"
+    check_run(cfg)
+    check(int(workers) == workers >= 1, f"workers must be an integer >= 1; got {workers}")
+    log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
+    g: Graph = graph(cfg)
+    dirs = execute(g.nodes, stages, workers)
+    expert_eval = read_json(dirs[g.expert_eval] / "summary.json")
+    log.info("expert: true return %.2f, success %.2f", expert_eval["true_return"], expert_eval["success"])
+    rows = []
+    for b in g.branches:
+        rows.append(row(cfg, b, dirs))
+        log.info("%s seed %d: test acc %.3f, true PREF %.2f vs GT %.2f", b.feature_set, b.seed, rows[-1]["test_acc"],
+                 rows[-1]["true_pref"], rows[-1]["true_gt"])
+    groups = {fs: aggregate([r for r in rows if r["feature_set"] == fs]) for fs in cfg.feature_sets}
+    results = {"name": name, "config": cfg, "expert": {"stage": str(dirs[g.expert]), **expert_eval},
+               "datasets": {seed: read_json(dirs[key] / "summary.json") for seed, key in g.datasets.items()},
+               "rows": rows, "groups": groups}
+    write_json(root / "runs" / name / "results.json", results)
+    return results

@@ -1,0 +1,208 @@
+"""The stage builders: each takes the directories of the stages it builds on, names its own
+directory by its config (``pipeline.config``) and builds it once (``artifacts.run_stage``). Which
+stage builds on which is written in ``pipeline.graph``, not here.
+
+The appendix's variants are arguments: ``dataset_stage`` with a checkpoints policy stage takes the
+train / val trajectories from the expert's RL checkpoints, ``policy_stage`` with ``kl_penalty`` and a
+discriminator stage trains PREF on r̂ − λ·logit_D.
+"""
+
+from __future__ import annotations
+
+import shutil
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from misreward import tasks, teachers
+from misreward.artifacts import load_error, read_json, run_stage, stage_dir, write_json
+from misreward.data import dataset_file
+from misreward.data.checkpoints import checkpoint_rollouts
+from misreward.data.pairs import all_pairs
+from misreward.data.rollouts import noise_injection
+from misreward.data.trajectories import Trajectories
+from misreward.diagnostics.kl import fit_discriminator
+from misreward.errors import check
+from misreward.evaluation.policy_eval import evaluate_policy, summarize
+from misreward.pipeline.config import (DISCRIMINATOR_TRAJECTORIES, SPLITS, PipelineConfig, dataset_config,
+                                       discriminator_config, evaluation_config, policy_config, reward_config)
+from misreward.policy.algorithms import RLConfig, load_policy, policy_fn, train_policy
+from misreward.policy.kl_penalty import PenalizedReward
+from misreward.reward import external
+from misreward.reward.discriminator import Discriminator
+from misreward.reward.train import PreferenceSet, evaluate, train_reward
+
+PREFERENCES = "preferences.npz"  # a reward stage's labelled training pairs (``data.dataset_file``)
+
+
+def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Path | None = None,
+                 checkpoints: int = 0, kl_penalty: float = 0.0, discriminator_dir: Path | None = None) -> Path:
+    """A policy trained on the true reward (``reward_dir`` None: GT / expert) or a learned one (PREF).
+
+    ``checkpoints``: also save that many snapshots over training (see ``train_policy``).
+    ``kl_penalty`` λ > 0 with ``discriminator_dir``: PREF on r̂ − λ·logit_D (``PenalizedReward``).
+    Either adds keys to the stage's config only when used, so default stages keep their hashes.
+    ``rl.chunk_steps`` trains in pieces kept beside the stage until it is done (``.HASH.pieces``):
+    a rerun after an interruption goes on from the last finished piece.
+    """
+    rl = rl.resolved()
+    check(kl_penalty == 0 or (reward_dir is not None and discriminator_dir is not None),
+          "a KL-penalised policy needs a learned reward and a discriminator stage")
+    if rl.backend == "population":  # a population of one; runs group theirs first (pipeline.run)
+        from misreward.policy.population.stages import PolicyJob, train_population
+
+        check(not checkpoints, "the population backend keeps no RL checkpoints; the T-REX data source needs an "
+                               "expert with backend='sb3'")
+        return train_population([PolicyJob(root, task, rl, seed, reward_dir, kl_penalty, discriminator_dir)])[0]
+    config = policy_config(task, rl, seed, reward_dir.name if reward_dir else None, checkpoints, kl_penalty,
+                           discriminator_dir.name if kl_penalty else None)
+
+    def build(out: Path) -> None:
+        reward_fn = columns = None
+        if reward_dir is not None:
+            spec = tasks.get(task)
+            model = external.load(reward_dir)  # the pipeline's RewardModel or a user's reward (misreward check)
+            reward_fn, columns = model.predict, spec.resolve(model.feature_names)
+            if kl_penalty:  # the discriminator reads every feature column
+                reward_fn = PenalizedReward(model, columns, Discriminator.load(discriminator_dir), kl_penalty)
+                columns = np.arange(spec.dim)
+        desc = f"RL {'PREF' if reward_dir else 'GT'}{f' λ={kl_penalty:g}' if kl_penalty else ''} ({rl.algo}, seed {seed})"
+        _, info = train_policy(task, rl, seed, out, reward_fn, columns, desc=desc, checkpoints=checkpoints,
+                               pieces_dir=pieces_dir)
+        if pieces_dir.exists():  # the stage keeps its pieces: the policy after each chunk of training
+            shutil.copytree(pieces_dir, out / "pieces")
+        write_json(out / "metrics.json", info)
+
+    final = stage_dir(root, "policies", config)
+    pieces_dir = final.parent / f".{final.name}.pieces"
+    done = run_stage(root, "policies", config, build)
+    shutil.rmtree(pieces_dir, ignore_errors=True)
+    return done
+
+
+def stage_policy(policy_dir: Path, file: str = "policy.zip", deterministic: bool = True):
+    """Action function of a policy stage's final policy (or one of its checkpoints): its mean
+    action, or with ``deterministic=False`` actions sampled from it."""
+    try:
+        rl = read_json(policy_dir / "config.json")["config"]["rl"]
+        if rl.get("backend") == "population":
+            from misreward.policy.population.stages import load_stage_policy
+
+            check(file == "policy.zip", f"population policy stages keep no checkpoints ({file}); only their final policy")
+            actor = load_stage_policy(policy_dir)
+            return lambda obs: actor.act(obs, deterministic)  # sampled with torch's global RNG, as SB3's
+        return policy_fn(load_policy(policy_dir / file, rl["algo"]), deterministic)
+    except (OSError, ValueError, KeyError, EOFError, RuntimeError, zipfile.BadZipFile) as e:  # truncated or edited
+        raise load_error(policy_dir, f"the policy {file}", e) from None
+
+
+def evaluation_stage(root: Path, task: str, policy_dir: Path, n_episodes: int, seed: int,
+                     stochastic: bool = False) -> Path:
+    """Rollouts of a policy stage on fresh episodes (the same start states for every policy of a
+    seed), with its mean actions or, ``stochastic``, actions sampled from it (torch seeded)."""
+    config = evaluation_config(policy_dir.name, n_episodes, seed, stochastic)
+
+    def build(out: Path) -> None:
+        torch.manual_seed(10_000 + seed)
+        policy = stage_policy(policy_dir, deterministic=not stochastic)
+        trajectories = evaluate_policy(task, policy, n_episodes, seed=10_000 + seed)
+        trajectories.save(out / "rollouts.npz")
+        write_json(out / "summary.json", summarize(trajectories))
+
+    return run_stage(root, "evaluations", config, build)
+
+
+def dataset_stage(root: Path, cfg: PipelineConfig, expert_dir: Path, seed: int, checkpoints_dir: Path | None = None) -> Path:
+    """Disjoint train / val / test sets, of ε-greedy expert rollouts (equal numbers per ε) or, for
+    ``cfg.data_source == "checkpoints"``, train / val of the RL checkpoints of ``checkpoints_dir``
+    (the expert's training again, saving them; equal numbers per checkpoint; ``source`` is the
+    checkpoint's step). The test set is noise-injected for every source, identical to the noise
+    dataset's, so test accuracy and the random-policy (ε = 1) baseline compare across sources. The
+    summary's sweep gives return and success per source."""
+    check((cfg.data_source == "checkpoints") == (checkpoints_dir is not None),
+          f"a {cfg.data_source} dataset {'needs a' if checkpoints_dir is None else 'takes no'} checkpoints policy stage")
+    ckpt_dir = checkpoints_dir
+    config = dataset_config(cfg, expert_dir.name, seed, ckpt_dir.name if ckpt_dir else None)
+    counts = config["counts"]
+
+    def build(out: Path) -> None:
+        expert = stage_policy(expert_dir)
+        sample = lambda n, s: noise_injection(cfg.task, expert, n, cfg.epsilons, seed=s)  # noqa: E731
+        sweep_key = ("epsilon_sweep", "epsilon")
+        if ckpt_dir is not None:
+            snapshots = [(c["step"], stage_policy(ckpt_dir, c["file"])) for c in read_json(ckpt_dir / "metrics.json")["checkpoints"]]
+            train_sample = lambda n, s: checkpoint_rollouts(cfg.task, snapshots, n, seed=s)  # noqa: E731
+            sweep_key = ("checkpoint_sweep", "step")
+        summary = {"counts": counts}
+        for k, split in enumerate(SPLITS):
+            make = train_sample if ckpt_dir is not None and split != "test" else sample
+            trajectories = make(counts[split], 3 * seed + k + 1)
+            trajectories.save(out / f"{split}.npz")
+            if split == "train":
+                summary[sweep_key[0]] = trajectories.sweep(sweep_key[1])
+        write_json(out / "summary.json", summary)
+
+    return run_stage(root, "datasets", config, build)
+
+
+def discriminator_stage(root: Path, dataset_dir: Path, rollouts_dir: Path, seed: int) -> Path:
+    """The KL penalty's discriminator, trained once offline on all feature columns: the reward's
+    training trajectories (p, label 0) vs rollouts of the unpenalised PREF policy (q, label 1), up
+    to ``DISCRIMINATOR_TRAJECTORIES`` each. Saves ``discriminator.pt`` and its held-out KL metrics."""
+    config = discriminator_config(dataset_dir.name, rollouts_dir.name, seed)
+
+    def build(out: Path) -> None:
+        rng = np.random.default_rng(seed)
+        p, q = (t.subset(np.sort(rng.choice(len(t), min(len(t), DISCRIMINATOR_TRAJECTORIES), replace=False)))
+                for t in (Trajectories.load(dataset_dir / "train.npz"), Trajectories.load(rollouts_dir / "rollouts.npz")))
+        disc, kl = fit_discriminator(p.features, q.features, p.lengths, q.lengths, seed=seed)
+        disc.save(out)
+        write_json(out / "metrics.json", kl.to_dict())
+
+    return run_stage(root, "discriminators", config, build)
+
+
+def preference_set(trajectories: Trajectories, columns: np.ndarray, teacher: str, seed: int):
+    labelling = teachers.label(trajectories.rewards, all_pairs(len(trajectories)), teacher, seed, trajectories.lengths)
+    data = PreferenceSet(trajectories.select(columns), labelling.pairs, labelling.labels, trajectories.lengths)
+    return data, labelling
+
+
+def reward_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set: str, seed: int) -> Path:
+    """Train and val pairs labelled by the configured teacher; test pairs by the oracle. The stage
+    keeps its labelled training pairs (``PREFERENCES``), which the online rounds extend."""
+    config = reward_config(cfg, dataset_dir.name, feature_set, seed)
+    columns, names = tasks.get(cfg.task).resolve(feature_set), config["features"]
+
+    def build(out: Path) -> None:
+        splits = {s: Trajectories.load(dataset_dir / f"{s}.npz") for s in SPLITS}
+        train, labelling = preference_set(splits["train"], columns, cfg.teacher, seed)
+        val, _ = preference_set(splits["val"], columns, cfg.teacher, seed + 1)
+        test, _ = preference_set(splits["test"], columns, "oracle", 0)
+        model, metrics = train_reward(train, val, names, cfg.reward, seed)
+        metrics["test_accuracy"] = evaluate(model, test)["accuracy"]
+        metrics["labelling"] = labelling.stats()
+        model.save(out)
+        dataset_file.save(training_preferences(splits["train"], labelling), out / PREFERENCES)
+        write_json(out / "metrics.json", metrics)
+
+    return run_stage(root, "rewards", config, build)
+
+
+def training_preferences(trajectories: Trajectories, labelling) -> dataset_file.PreferenceDataset:
+    """The labelled training pairs of ``trajectories`` (every feature column) as a preference dataset."""
+    return dataset_file.PreferenceDataset(trajectories, labelling.pairs, labelling.labels,
+                                          np.full(len(trajectories), "train"), labelling.teacher, labelling.seed,
+                                          labelling.n_skipped)
+
+
+def offline_preferences(reward_dir: Path, dataset_dir: Path, cfg: PipelineConfig, seed: int) -> dataset_file.PreferenceDataset:
+    """A reward stage's labelled training pairs: its file, or, for a stage built before it kept
+    one, the same labels again (the teacher is seeded, so they are the ones it trained on)."""
+    if (reward_dir / PREFERENCES).exists():
+        return dataset_file.load(reward_dir / PREFERENCES)
+    train = Trajectories.load(dataset_dir / "train.npz")
+    labelling = teachers.label(train.rewards, all_pairs(len(train)), cfg.teacher, seed, train.lengths)
+    return training_preferences(train, labelling)
