@@ -23,13 +23,15 @@ COMMANDS = {"run": ["run"], "study": ["study"], "reward train": ["reward", "trai
 # FILE is an existing file, DIR an existing directory, MISSING a path that does not exist.
 TEXT_CASES = {
     "run": {"--task": (["nope"], "unknown task"), "--features": (["nope"], "nope"), "--size": (["1", "XL"], "size"),
-            "--teacher": (["nope", "mistakes:eps=2"], "teacher"), "--hidden": (["0", "a,b"], "--hidden"),
-            "--data-source": (["nope"], "data source"), "--out": (["FILE"], "Not a directory")},
+            "--teacher": (["nope", "mistakes:eps=2"], "teacher"), "--hidden": (["0", "a,b"], "hidden"),
+            "--data-source": (["nope"], "data source"), "--out": (["FILE"], "Not a directory"),
+            "--set": (["rl.stepz=1", "size.x=1"], "setting")},
     "study": {"--task": (["nope"], "unknown task"), "--factor": (["junk", "size="], "--factor"),
+              "--set": (["rl.stepz=1", "size.x=1"], "setting"),
               "--out": (["FILE"], "Not a directory")},
     "reward train": {"--features": (["MISSING", "DIR"], "features file"), "--rewards": (["MISSING"], "rewards file"),
                      "--feature-names": (["MISSING", "DIR"], "feature names"), "--teacher": (["nope"], "teacher"),
-                     "--hidden": (["0", "a"], "--hidden"), "--out": (["FILE"], "not a directory")},
+                     "--hidden": (["0", "a"], "hidden"), "--out": (["FILE"], "not a directory")},
     "label": {"--features": (["MISSING"], "features file"), "--rewards": (["DIR"], "rewards file"),
               "--dataset": (["MISSING"], "does not exist"), "--teacher": (["nope"], "teacher"),
               "--out": (["DIR"], "is a directory"), "--feature-names": (["MISSING"], "feature names"),

@@ -18,26 +18,32 @@ _REWARD_FLAGS = {"hidden": "hidden", "lr": "lr", "weight_decay": "weight_decay",
 _REWARD_SWITCHES = {"no_normalize": "normalize", "no_output_bias": "output_bias"}
 
 
-def add_reward_options(p) -> None:
-    """The reward-model flags of ``reward train``, ``run`` and ``demo`` (unset: the config's own value)."""
+def add_reward_options(p, flags: tuple[str, ...] | None = None) -> None:
+    """The reward-model flags (all, or the named ``flags``) of ``reward train``, ``run`` and ``demo``;
+    one left unset keeps the config's own value."""
     d = RewardConfig()
-    p.add_argument("--hidden", help=f"hidden layer sizes, e.g. 128,64; 'linear' for none (default {','.join(map(str, d.hidden))})")
-    p.add_argument("--lr", type=float, help=f"reward learning rate (default {d.lr:g})")
-    p.add_argument("--weight-decay", type=float, help=f"default {d.weight_decay:g}")
-    p.add_argument("--batch-pairs", type=int, help=f"pairs per reward-learning step (1: the paper's per-pair SGD; default {d.batch_pairs})")
-    p.add_argument("--max-epochs", type=int, help=f"default {d.max_epochs}")
-    p.add_argument("--patience", type=int, help=f"default {d.patience}")
-    p.add_argument("--no-normalize", action="store_true", help="do not standardise the reward model's inputs")
-    p.add_argument("--sampler", choices=SAMPLERS,
-                   help="a step trains on random pairs, or on all pairs among random trajectories (several times faster)")
-    p.add_argument("--folds", type=int, help="K >= 2: choose the epochs by K-fold cross-validation (small data)")
-    p.add_argument("--no-output-bias", action="store_true", help="no bias on the output layer (the paper's network)")
+    options = {
+        "--hidden": dict(help=f"hidden layer sizes, e.g. 128,64; 'linear' for none (default {','.join(map(str, d.hidden))})"),
+        "--lr": dict(type=float, help=f"reward learning rate (default {d.lr:g})"),
+        "--weight-decay": dict(type=float, help=f"default {d.weight_decay:g}"),
+        "--batch-pairs": dict(type=int, help=f"pairs per reward-learning step (1: the paper's per-pair SGD; default {d.batch_pairs})"),
+        "--max-epochs": dict(type=int, help=f"default {d.max_epochs}"),
+        "--patience": dict(type=int, help=f"default {d.patience}"),
+        "--no-normalize": dict(action="store_true", help="do not standardise the reward model's inputs"),
+        "--sampler": dict(choices=SAMPLERS, help="a step trains on random pairs, or on all pairs among random trajectories "
+                                                 "(several times faster)"),
+        "--folds": dict(type=int, help="K >= 2: choose the epochs by K-fold cross-validation (small data)"),
+        "--no-output-bias": dict(action="store_true", help="no bias on the output layer (the paper's network)"),
+    }
+    for flag, kwargs in options.items():
+        if flags is None or flag in flags:
+            p.add_argument(flag, **kwargs)
 
 
 def reward_settings(args) -> dict:
     """The reward flags given, as RewardConfig fields (``misreward.overrides`` paths under ``reward``)."""
-    given = {field: getattr(args, flag) for flag, field in _REWARD_FLAGS.items() if getattr(args, flag) is not None}
-    return {**given, **{field: False for flag, field in _REWARD_SWITCHES.items() if getattr(args, flag)}}
+    given = {field: getattr(args, flag) for flag, field in _REWARD_FLAGS.items() if getattr(args, flag, None) is not None}
+    return {**given, **{field: False for flag, field in _REWARD_SWITCHES.items() if getattr(args, flag, False)}}
 
 
 def reward_config(args) -> RewardConfig:

@@ -86,7 +86,7 @@ def add_run_options(p, preset: str) -> None:
     p.add_argument("--rl-steps", type=int, help="RL steps for PREF and GT")
     p.add_argument("--expert-steps", type=int)
     p.add_argument("--eval-episodes", type=int)
-    add_reward_options(p)
+    add_reward_options(p, ("--hidden", "--lr", "--weight-decay", "--batch-pairs", "--no-normalize"))  # more: --set reward.NAME=V
     p.add_argument("--data-source", help="preference trajectories: noise (ε-greedy expert, default) or checkpoints "
                                          "(the expert's RL checkpoints, T-REX)")
     p.add_argument("--kl-penalty", type=float, metavar="LAMBDA",
