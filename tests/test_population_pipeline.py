@@ -103,7 +103,7 @@ def test_a_kl_penalised_run_trains_on_the_backend(population_run, tmp_path):
     row = pipeline.run(cfg, root, "pop-kl")["rows"][0]
     config = read_json(f"{row['stages']['pref']}/config.json")["config"]
     assert config["kl_penalty"] == 1.0 and config["rl"]["backend"] == "population"
-    assert config["discriminator"] == pipeline.Path(row["stages"]["discriminator"]).name
+    assert config["discriminator"] == Path(row["stages"]["discriminator"]).name
     assert row["objective_pref"] != row["learned_pref"]  # r̂ − λ·logit_D, not r̂
 
 

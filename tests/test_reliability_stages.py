@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from misreward import artifacts, pipeline
+from misreward import artifacts, pipeline, tasks
 from misreward.cli import main
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError
@@ -127,7 +127,7 @@ def test_truncated_policy_of_a_stage_is_one_line_then_rebuilt(tmp_path):
     with pytest.raises(MisrewardError, match="policy.zip.*damaged.*rerun to rebuild it"):
         pipeline.stage_policy(d)
     again = pipeline.policy_stage(tmp_path, "reacher", rl, 0)
-    env = pipeline.tasks.make("reacher")
+    env = tasks.make("reacher")
     assert again == d and pipeline.stage_policy(d)(env.reset(seed=0)[0]) is not None
 
 
