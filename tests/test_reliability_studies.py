@@ -60,14 +60,24 @@ def test_summary_and_report_read_only_the_current_budget_and_mark_stale_failures
 
 
 # -- Ray ---------------------------------------------------------------------------------------------
+def _parent(pid: int) -> int:
+    return int((Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[1])
+
+
 def _cell_workers() -> list[int]:
-    """Pids of Ray workers running a study cell (Ray titles them ``ray::_cell_job``)."""
+    """Pids of this test's Ray workers running a study cell (Ray titles them ``ray::_cell_job``):
+    descendants of this process only, so that other Ray studies on the machine are left alone."""
     pids = []
     for d in Path("/proc").iterdir():
         try:
-            if d.name.isdigit() and (d / "cmdline").read_bytes().startswith(b"ray::_cell_job"):
+            if not (d.name.isdigit() and (d / "cmdline").read_bytes().startswith(b"ray::_cell_job")):
+                continue
+            pid = int(d.name)
+            while pid > 1 and pid != os.getpid():
+                pid = _parent(pid)
+            if pid == os.getpid():
                 pids.append(int(d.name))
-        except OSError:
+        except (OSError, ValueError, IndexError):
             continue
     return pids
 
