@@ -113,7 +113,8 @@ def test_recipe_presets_put_the_runs_on_the_population_backend():
     assert demo.expert == pipeline.preset("demo").expert  # the demo's expert and data are shared
     paper = pipeline.preset("paper-population")
     assert paper.expert == paper.rl and paper.rl.steps == 1_000_000 and paper.seeds == (0, 1, 2)
-    assert pipeline.preset("paper-population", task="feeding").rl.backend == "sb3"  # PPO: not on the backend yet
+    feeding = pipeline.preset("paper-population", task="feeding")
+    assert feeding.rl.backend == "population" and feeding.rl == replace(pipeline.preset("paper", task="feeding").rl, backend="population")
 
 
 def test_a_study_trains_its_cells_policies_as_populations(tmp_path):

@@ -27,7 +27,10 @@ steps (8 envs): 1.4 core-hours per 1M steps.
 envs (one update per vector step), on the population backend (``misreward.policy.population``): the
 GT and PREF policies of a run or a study train as batched populations, ~2.4 ms per policy-update at
 9 members against SB3's 14 ms at [256, 256]. At 80k Reacher steps its GT policies succeed 0.96-0.98
-(3 seeds) against 0.90-0.94 at lr 1e-3 and 0.40 at SB3's 3e-4 (docs/population.md).
+(3 seeds) against 0.90-0.94 at lr 1e-3 and 0.40 at SB3's 3e-4 (docs/population.md). **PPO,
+"population"**: the task's own PPO (the assistive tasks' is already the paper's) on the same backend,
+which matches SB3's ``PPO.learn`` to 1e-5 given SB3's random draws; Feeding trains at 2.3x SB3's
+rate per policy at 9 members, its physics now the limit.
 """
 
 from __future__ import annotations
@@ -47,7 +50,8 @@ RL_RECIPES: dict[str, dict[str, dict]] = {
     "ours": {},
     "paper": {"sac": {"n_envs": 1, "kwargs": _PAPER_SAC}},
     "paper-fast": {"sac": {"n_envs": 8, "kwargs": _PAPER_SAC}},
-    "population": {"sac": {"backend": "population", "kwargs": {"learning_rate": 3e-3, "policy_kwargs": {"net_arch": [100, 100]}}}},
+    "population": {"sac": {"backend": "population", "kwargs": {"learning_rate": 3e-3, "policy_kwargs": {"net_arch": [100, 100]}}},
+                   "ppo": {"backend": "population"}},
 }
 
 
