@@ -166,8 +166,11 @@ def test_reward_train_replaces_a_model_only_when_the_new_one_is_complete(tmp_pat
 
 def test_ctrl_c_during_reward_train_says_nothing_about_stages(tmp_path):
     train = write_data(tmp_path)
+    # SIGINT at its default in the child: a suite started in the background (nohup, `&`) hands its
+    # children an ignored SIGINT, which Python then keeps ignoring, and the test would hang.
     proc = subprocess.Popen([sys.executable, "-m", "misreward.cli", *train, "--out", str(tmp_path / "m"),
-                             "--max-epochs", "100000", "--patience", "100000"], stderr=subprocess.PIPE, text=True)
+                             "--max-epochs", "100000", "--patience", "100000"], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 60
     while time.time() < deadline and not list(tmp_path.glob(".m.tmp-*")):
         time.sleep(0.05)
