@@ -14,7 +14,7 @@ are per CPU-second of this process (one torch thread, envs stepped in-process), 
 shared with other jobs still gives comparable figures; wall-clock rates are printed beside.
 
 ``--fidelity`` instead trains the same configs both ways for ``--sac-steps`` / ``--ppo-steps``
-(the full presets' settings, seeds ``--seeds``, true reward; each SB3 seed and the population in
+(SAC: the ``population`` recipe's width and learning rate; PPO: Feeding's preset; seeds ``--seeds``, true reward; each SB3 seed and the population in
 its own process) and prints each final deterministic policy's true return and success on the same
 evaluation episodes: mean ± std over seeds, per seed, and the training's CPU time.
 
@@ -34,6 +34,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from common import machine
+from misreward import recipes
 from misreward.evaluation.policy_eval import evaluate_policy, summarize
 from misreward.policy.algorithms import DEFAULT_KWARGS, DEFAULT_N_ENVS, RLConfig, policy_fn, train_policy
 from misreward.policy.population.common import Member
@@ -43,8 +44,8 @@ from misreward.tasks.assistive.base import PAPER_PPO
 TASKS = {"sac": "reacher", "ppo": "feeding"}
 
 
-def sac_rl(steps: int, width: int) -> RLConfig:
-    return RLConfig("sac", steps, kwargs={"policy_kwargs": {"net_arch": [width, width]}})
+def sac_rl(steps: int, width: int, lr: float | None = None) -> RLConfig:
+    return RLConfig("sac", steps, kwargs={"policy_kwargs": {"net_arch": [width, width]}, **({"learning_rate": lr} if lr else {})})
 
 
 def ppo_rl(steps: int, n_steps: int | None = None) -> RLConfig:
@@ -137,6 +138,8 @@ def main():
     ap.add_argument("--fidelity", action="store_true", help="train both ways to a budget and compare final policies")
     ap.add_argument("--sac-steps", type=int, default=120_000)
     ap.add_argument("--sac-width", type=int, default=100)
+    # the population recipe's: the config that a preset switches to when this check holds
+    ap.add_argument("--sac-lr", type=float, default=recipes.rl_recipe("population", "sac")["kwargs"]["learning_rate"])
     ap.add_argument("--ppo-steps", type=int, default=1_000_000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--episodes", type=int, default=50)
@@ -144,7 +147,7 @@ def main():
     print(f"machine: {machine()}; load average {os.getloadavg()[0]:.1f} at the start", flush=True)
     if args.fidelity:
         for algo in args.algos:
-            fidelity(sac_rl(args.sac_steps, args.sac_width) if algo == "sac" else ppo_rl(args.ppo_steps), args.seeds, args.episodes)
+            fidelity(sac_rl(args.sac_steps, args.sac_width, args.sac_lr) if algo == "sac" else ppo_rl(args.ppo_steps), args.seeds, args.episodes)
     else:
         n_ppo, ppo = DEFAULT_N_ENVS["ppo"] * args.ppo_n_steps, PAPER_PPO["kwargs"]
         sac_steps = DEFAULT_KWARGS["sac"]["learning_starts"] + args.updates * DEFAULT_N_ENVS["sac"]

@@ -36,9 +36,9 @@ def test_run_rejects_bad_options_in_one_line(tmp_path, capsys):
 def test_run_plan_trains_nothing_and_counts_the_paper_preset(tmp_path, capsys):
     assert main(["run", "--paper", "--plan", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    # expert = GT seed 0, GT seeds 1-2, PREF for 2 feature sets x 3 seeds; 1M SAC steps each.
+    # expert = GT seed 0, GT seeds 1-2, PREF for 2 feature sets x 3 seeds; 1M SAC steps each, as populations.
     assert "9 RL policies: 0 trained, 9 to train" in out and "6 reward models: 0 trained" in out
-    assert "reacher sac: 9,000,000 env steps left, no finished sac reacher policy here to time it" in out
+    assert "reacher sac (population): 9,000,000 env steps left, no finished population sac reacher policy" in out
     assert not (tmp_path / "stages").exists()
     assert main(["run", "--plan", "--features", "nope", "--out", str(tmp_path)]) == 2
     assert "unknown feature" in capsys.readouterr().err

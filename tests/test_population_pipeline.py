@@ -111,10 +111,14 @@ def test_recipe_presets_put_the_runs_on_the_population_backend():
     demo = pipeline.preset("demo-population")
     assert demo.rl.backend == "population" and demo.rl.kwargs["policy_kwargs"]["net_arch"] == [100, 100]
     assert demo.expert == pipeline.preset("demo").expert  # the demo's expert and data are shared
-    paper = pipeline.preset("paper-population")
-    assert paper.expert == paper.rl and paper.rl.steps == 1_000_000 and paper.seeds == (0, 1, 2)
+    paper = pipeline.preset("paper")  # the fast path where its fidelity check holds: Reacher's SAC
+    assert paper.expert == paper.rl and paper.rl.backend == "population" and paper.rl.steps == 1_000_000
+    assert paper.seeds == (0, 1, 2) and paper == pipeline.preset("paper-population")
+    assert pipeline.preset("paper-sb3").rl.backend == "sb3"
     feeding = pipeline.preset("paper-population", task="feeding")
+    assert pipeline.preset("paper", task="feeding").rl.backend == "sb3"  # PPO's 1M-step check is owed
     assert feeding.rl.backend == "population" and feeding.rl == replace(pipeline.preset("paper", task="feeding").rl, backend="population")
+    assert (feeding.reward.lr, feeding.reward.weight_decay) == (1e-3, 1e-5)  # the appendix's Feeding tuning
 
 
 def test_a_study_trains_its_cells_policies_as_populations(tmp_path):

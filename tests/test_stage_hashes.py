@@ -1,6 +1,7 @@
 """Every stage directory name (a hash of the stage's config) of the presets, tasks and appendix
 variants, and the ``--plan`` text of a few runs and studies, recorded before the orchestration
-layer was rewritten (issue 15): a change that renames a stage orphans every cache built before it.
+layer was rewritten (issue 15; the paper preset before its fast path is ``paper-sb3``, issue 17): a
+change that renames a stage orphans every cache built before it.
 Computed from configs alone; nothing trains."""
 
 import pytest
@@ -9,15 +10,15 @@ from misreward import cli, pipeline
 
 
 CASES = {}
-for p in ("quick", "demo", "paper", "paper-exact"):
+for p in ("quick", "demo", "paper-sb3", "paper-exact", "paper"):
     CASES[f"{p}"] = pipeline.preset(p)
 for t in ("feeding", "itch_scratching", "lunar_lander", "half_cheetah"):
     CASES[f"quick/{t}"] = pipeline.preset("quick", task=t)
-CASES["paper/feeding"] = pipeline.preset("paper", task="feeding")
+CASES["paper-sb3/feeding"] = pipeline.preset("paper-sb3", task="feeding")
 CASES["quick/datagen"] = pipeline.preset("quick", data_source="checkpoints")
 CASES["quick/klpenalty"] = pipeline.preset("quick", kl_penalty=0.1, feature_sets=("full",))
 CASES["quick/iterative"] = pipeline.preset("quick", iterations=2)
-CASES["paper/iterative"] = pipeline.preset("paper", iterations=5, seeds=(0,), feature_sets=("full",))
+CASES["paper-sb3/iterative"] = pipeline.preset("paper-sb3", iterations=5, seeds=(0,), feature_sets=("full",))
 
 PINNED = {'quick': {'expert': 'policies/e0edb7afd68c',
            'expert_eval': 'evaluations/d8df992eb0f4',
@@ -47,7 +48,7 @@ PINNED = {'quick': {'expert': 'policies/e0edb7afd68c',
           'pref/s0/causal': 'policies/3d182723ac02',
           'pref_eval/s0/causal': 'evaluations/04915db652db',
           'pref_eval_stoch/s0/causal': 'evaluations/cdb1654a93ad'},
- 'paper': {'expert': 'policies/6d8cddd365dd',
+ 'paper-sb3': {'expert': 'policies/6d8cddd365dd',
            'expert_eval': 'evaluations/ba7639d79d34',
            'dataset/s0': 'datasets/3e4ad659bb91',
            'gt/s0': 'policies/6d8cddd365dd',
@@ -179,7 +180,7 @@ PINNED = {'quick': {'expert': 'policies/e0edb7afd68c',
                         'pref/s0/causal': 'policies/6b825291b8b9',
                         'pref_eval/s0/causal': 'evaluations/9254cc3ba80b',
                         'pref_eval_stoch/s0/causal': 'evaluations/980c0e34dc94'},
- 'paper/feeding': {'expert': 'policies/203d358c146e',
+ 'paper-sb3/feeding': {'expert': 'policies/203d358c146e',
                    'expert_eval': 'evaluations/3ea19b0dfe06',
                    'dataset/s0': 'datasets/3192b16ad7f6',
                    'gt/s0': 'policies/203d358c146e',
@@ -267,7 +268,7 @@ PINNED = {'quick': {'expert': 'policies/e0edb7afd68c',
                      'round2/s0/causal': 'rounds/7da0acafedbf',
                      'round2_eval/s0/causal': 'evaluations/d777b88fc5eb',
                      'pref_eval_stoch/s0/causal': 'evaluations/d15b7ad292ca'},
- 'paper/iterative': {'expert': 'policies/6d8cddd365dd',
+ 'paper-sb3/iterative': {'expert': 'policies/6d8cddd365dd',
                      'expert_eval': 'evaluations/ba7639d79d34',
                      'dataset/s0': 'datasets/3e4ad659bb91',
                      'gt/s0': 'policies/6d8cddd365dd',
@@ -286,17 +287,60 @@ PINNED = {'quick': {'expert': 'policies/e0edb7afd68c',
                      'round4_eval/s0/full': 'evaluations/6985c7bab85e',
                      'round5/s0/full': 'rounds/7e3e642c6274',
                      'round5_eval/s0/full': 'evaluations/b4645fc6d9cb',
-                     'pref_eval_stoch/s0/full': 'evaluations/e5f748297022'}}
+                     'pref_eval_stoch/s0/full': 'evaluations/e5f748297022'},
+ 'paper': {'expert': 'policies/5399736e1df6',
+           'expert_eval': 'evaluations/5442a5572c81',
+           'dataset/s0': 'datasets/e92f6ada5aba',
+           'gt/s0': 'policies/5399736e1df6',
+           'gt_eval/s0': 'evaluations/5442a5572c81',
+           'gt_eval_stoch/s0': 'evaluations/0c6b725a3110',
+           'reward/s0/full': 'rewards/4769f48d94b4',
+           'pref/s0/full': 'policies/f92468046311',
+           'pref_eval/s0/full': 'evaluations/30fe8e200bef',
+           'pref_eval_stoch/s0/full': 'evaluations/f4e8d5a7ac72',
+           'reward/s0/causal': 'rewards/30f5dbf70c8e',
+           'pref/s0/causal': 'policies/4053399f7e34',
+           'pref_eval/s0/causal': 'evaluations/2d8260b120bc',
+           'pref_eval_stoch/s0/causal': 'evaluations/389b0eb3100d',
+           'dataset/s1': 'datasets/18213cc6c21a',
+           'gt/s1': 'policies/4df76e0a1e69',
+           'gt_eval/s1': 'evaluations/d1314c2813dd',
+           'gt_eval_stoch/s1': 'evaluations/660b6fd3491a',
+           'reward/s1/full': 'rewards/c54666eabe1f',
+           'pref/s1/full': 'policies/98311577dec9',
+           'pref_eval/s1/full': 'evaluations/770f7164eb49',
+           'pref_eval_stoch/s1/full': 'evaluations/066ed0c21ca8',
+           'reward/s1/causal': 'rewards/30f235cc5cac',
+           'pref/s1/causal': 'policies/e08d0d535910',
+           'pref_eval/s1/causal': 'evaluations/ed9f05201e6c',
+           'pref_eval_stoch/s1/causal': 'evaluations/f5553c6e2862',
+           'dataset/s2': 'datasets/7d7a7cbbf40e',
+           'gt/s2': 'policies/09f7bde31d00',
+           'gt_eval/s2': 'evaluations/92bfd7adf876',
+           'gt_eval_stoch/s2': 'evaluations/19abaf1431d6',
+           'reward/s2/full': 'rewards/39cfc6553ee2',
+           'pref/s2/full': 'policies/978721e963b3',
+           'pref_eval/s2/full': 'evaluations/808eede3c45a',
+           'pref_eval_stoch/s2/full': 'evaluations/d9b78fbcbfd1',
+           'reward/s2/causal': 'rewards/837c3d2b73e4',
+           'pref/s2/causal': 'policies/4b990a366469',
+           'pref_eval/s2/causal': 'evaluations/00590513da09',
+           'pref_eval_stoch/s2/causal': 'evaluations/8db5a5500eed'}}
 
 PLANS = {'run --preset quick --plan': 'run quick: reacher, features full,causal, seeds 0\n'
                               '3 RL policies: 0 trained, 3 to train; 2 reward models: 0 trained\n'
                               '  to train: 1 expert, 2 PREF\n'
                               '  reacher sac: 240,000 env steps left, no finished sac reacher policy here to time it\n',
- 'run --preset paper --plan': 'run paper: reacher, features full,causal, seeds 0,1,2\n'
+ 'run --preset paper-sb3 --plan': 'run paper-sb3: reacher, features full,causal, seeds 0,1,2\n'
                               '9 RL policies: 0 trained, 9 to train; 6 reward models: 0 trained\n'
                               '  to train: 1 expert, 6 PREF, 2 GT\n'
                               '  reacher sac: 9,000,000 env steps left, no finished sac reacher policy here to time '
                               'it\n',
+ 'run --preset paper --plan': 'run paper: reacher, features full,causal, seeds 0,1,2\n'
+                              '9 RL policies: 0 trained, 9 to train; 6 reward models: 0 trained\n'
+                              '  to train: 1 expert, 6 PREF, 2 GT\n'
+                              '  reacher sac (population): 9,000,000 env steps left, no finished population sac reacher '
+                              'policy here to time it\n',
  'run --preset paper-exact --task feeding --plan': 'run paper-exact: feeding, features full,causal, seeds 0,1,2\n'
                                                    '9 RL policies: 0 trained, 9 to train; 6 reward models: 0 trained\n'
                                                    '  to train: 1 expert, 6 PREF, 2 GT\n'
@@ -325,13 +369,13 @@ PLANS = {'run --preset quick --plan': 'run quick: reacher, features full,causal,
                                                     '  to train: 1 expert, 1 PREF, 4 PREF λ\n'
                                                     '  reacher sac: 480,000 env steps left, no finished sac reacher '
                                                     'policy here to time it\n',
- 'study iterative --preset paper --seeds 1 --plan': 'study iterative: 4 cells, 0 finished before, 4 to run\n'
+ 'study iterative --preset paper-sb3 --seeds 1 --plan': 'study iterative: 4 cells, 0 finished before, 4 to run\n'
                                                     '13 RL policies: 0 trained, 13 to train; 2 reward models: 0 '
                                                     'trained\n'
                                                     '  to train: 1 expert, 2 PREF, 10 round\n'
                                                     '  reacher sac: 3,400,000 env steps left, no finished sac reacher '
                                                     'policy here to time it\n',
- 'study table1 --preset paper --plan': 'study table1: 27 cells, 0 finished before, 27 to run\n'
+ 'study table1 --preset paper-sb3 --plan': 'study table1: 27 cells, 0 finished before, 27 to run\n'
                                        '36 RL policies: 0 trained, 36 to train; 27 reward models: 0 trained\n'
                                        '  to train: 3 expert, 27 PREF, 6 GT\n'
                                        '  feeding ppo: 12,000,000 env steps left, no finished ppo feeding policy here '

@@ -72,7 +72,7 @@ def test_paper_recipes_as_configuration():
     kw = cfg.rl.resolved().kwargs
     assert cfg.rl.n_envs == 1 and kw["batch_size"] == 4096 and kw["policy_kwargs"]["net_arch"] == [100, 100]
     assert kw["replay_buffer_kwargs"] == {"handle_timeout_termination": False} and kw["learning_rate"] == 3e-3
-    assert cfg.expert == pipeline.preset("paper").expert  # recipes share the preset's expert and data
+    assert cfg.expert == pipeline.preset("paper-sb3").expert  # recipes share the preset's expert and data
     # The assistive tasks' PPO is already the paper's: paper-exact leaves it, naming it for PPO is an error.
     assert pipeline.preset("paper-exact", task="feeding").rl == pipeline.preset("paper", task="feeding").rl
     with pytest.raises(MisrewardError, match="RL recipe 'paper' is defined for sac, not ppo"):

@@ -5,8 +5,10 @@ A recipe is a set of overrides that any preset can take (``misreward run --rewar
 ``paper-exact`` is the paper preset with both.
 
 **Reward, "paper"** (Alg. 1 of the appendix, as in T-REX's code it builds on): one Adam step per
-labelled pair, lr 0.01 and weight decay 1e-4 (the appendix's Reacher values), raw (unstandardised)
-inputs. "ours" is ``RewardConfig()``: 512-pair minibatches, lr 1e-3, standardised inputs.
+labelled pair, raw (unstandardised) inputs, and the appendix's tuned learning rate and weight
+decay per task: Reacher lr 0.01, weight decay 1e-4; Feeding 1e-3, 1e-5; Itch Scratching 1e-3, 1e-3
+(other tasks take Reacher's). "ours" is ``RewardConfig()``: 512-pair minibatches, lr 1e-3,
+standardised inputs.
 
 **SAC, "paper"** (RLlib 1.x SAC with the appendix's settings): Q and policy nets [100, 100],
 actor, critic and entropy lr 3e-3 (SB3 has one learning rate for all three: the same value),
@@ -31,6 +33,11 @@ GT and PREF policies of a run or a study train as batched populations, ~2.4 ms p
 "population"**: the task's own PPO (the assistive tasks' is already the paper's) on the same backend,
 which matches SB3's ``PPO.learn`` to 1e-5 given SB3's random draws; Feeding trains at 2.3x SB3's
 rate per policy at 9 members, its physics now the limit.
+
+**"fast"**: the population recipe for the algorithms whose fidelity check holds
+(``benchmarks/bench_population.py --fidelity``: 3 seeds trained both ways end with the same true
+return and success, docs/population.md), so far SAC (Reacher, 120k steps); the ``paper`` preset
+trains with it. An algorithm it leaves out stays on SB3.
 """
 
 from __future__ import annotations
@@ -41,6 +48,8 @@ REWARD_RECIPES: dict[str, dict] = {
     "ours": {},
     "paper": {"batch_pairs": 1, "lr": 0.01, "weight_decay": 1e-4, "normalize": False},
 }
+# The appendix's tuned (lr, weight decay) per task, for the paper recipe; Reacher's are its defaults above.
+PAPER_REWARD_TUNING = {"feeding": (1e-3, 1e-5), "itch_scratching": (1e-3, 1e-3)}
 
 _PAPER_SAC = {"policy_kwargs": {"net_arch": [100, 100]}, "learning_rate": 3e-3, "batch_size": 4096,
               "learning_starts": 1000, "train_freq": 1, "gradient_steps": 1,
@@ -53,12 +62,19 @@ RL_RECIPES: dict[str, dict[str, dict]] = {
     "population": {"sac": {"backend": "population", "kwargs": {"learning_rate": 3e-3, "policy_kwargs": {"net_arch": [100, 100]}}},
                    "ppo": {"backend": "population"}},
 }
+# Algorithms whose population path matched SB3 in the fidelity benchmark (docs/population.md).
+FAST_PATH = ("sac",)
+RL_RECIPES["fast"] = {algo: RL_RECIPES["population"][algo] for algo in FAST_PATH}
 
 
-def reward_recipe(name: str) -> dict:
+def reward_recipe(name: str, task: str | None = None) -> dict:
+    """The RewardConfig fields of a reward recipe; the paper's with ``task``'s tuned lr and weight decay."""
     if name not in REWARD_RECIPES:
         raise MisrewardError(f"unknown reward recipe {name!r}; use one of {', '.join(REWARD_RECIPES)}")
-    return dict(REWARD_RECIPES[name])
+    fields = dict(REWARD_RECIPES[name])
+    if name == "paper" and task in PAPER_REWARD_TUNING:
+        fields["lr"], fields["weight_decay"] = PAPER_REWARD_TUNING[task]
+    return fields
 
 
 def rl_recipe(name: str, algo: str) -> dict:

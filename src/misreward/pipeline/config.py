@@ -99,17 +99,22 @@ PRESETS = {
 # Presets that are another preset trained with named recipes (``misreward.recipes``):
 # name -> (base preset, reward recipe, RL recipe, expert's RL recipe).
 RECIPE_PRESETS = {
+    # The paper's budget (3 seeds, 1M steps, size L) with its reward training, on the fast path
+    # where it is verified (Reacher's SAC as populations, the expert trained with the GT policies;
+    # the assistive tasks' PPO on SB3): Reacher's 9 policies in ~1 h of 2 cores (docs/results.md).
+    "paper": ("paper", "paper", "fast", "fast"),
+    # The paper preset before the fast path: SAC [256, 256] on SB3, minibatch reward training.
+    "paper-sb3": ("paper", "ours", "ours", "ours"),
     "paper-exact": ("paper", "paper", "paper", "ours"),
     # The demo's experiment as populations: its expert and data (cached by the demo) are shared.
     "demo-population": ("demo", "paper", "population", "ours"),
-    # The paper's budget (3 seeds, 1M steps, size L) as populations, the expert included: the
-    # expert trains with the GT policies, then the six PREF policies as two populations of three.
+    # The paper preset with PPO on the population backend too (its 1M-step fidelity check is owed).
     "paper-population": ("paper", "paper", "population", "population"),
 }
 
 
 def preset_names() -> list[str]:
-    return sorted([*PRESETS, *RECIPE_PRESETS])
+    return sorted({*PRESETS, *RECIPE_PRESETS})
 
 
 def preset(name: str, task: str | None = None, reward_recipe: str | None = None, rl_recipe: str | None = None,
@@ -129,7 +134,7 @@ def preset(name: str, task: str | None = None, reward_recipe: str | None = None,
     if task is not None:
         rl = tasks.get(task).rl_presets.get(base)  # the task's whole RL config replaces the preset's
         cfg = apply(cfg, {"task": task, **({"expert": RLConfig(**deepcopy(rl)), "rl": RLConfig(**deepcopy(rl))} if rl else {})})
-    cfg = apply(cfg, {f"reward.{k}": v for k, v in recipes.reward_recipe(reward_recipe or default_reward).items()})
+    cfg = apply(cfg, {f"reward.{k}": v for k, v in recipes.reward_recipe(reward_recipe or default_reward, cfg.task).items()})
     rl_name = rl_recipe or default_rl
     if rl_recipe is not None or cfg.rl.algo in recipes.RL_RECIPES[rl_name]:
         cfg = apply(cfg, {f"rl.{k}": v for k, v in recipes.rl_recipe(rl_name, cfg.rl.algo).items()})

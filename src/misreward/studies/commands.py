@@ -72,9 +72,12 @@ def add_run_options(p, preset: str) -> None:
     p.add_argument("--preset", default=preset, choices=pipeline.preset_names())
     p.add_argument("--paper", action="store_const", const="paper", dest="preset", help="shorthand for --preset paper")
     p.add_argument("--reward-recipe", choices=sorted(recipes.REWARD_RECIPES),
-                   help="how the reward is trained: ours (minibatches, standardised inputs) or paper (one Adam step per pair, lr 0.01, raw inputs)")
+                   help="how the reward is trained: ours (minibatches, standardised inputs) or paper (one Adam step per pair, "
+                        "raw inputs, the appendix's lr and weight decay per task)")
     p.add_argument("--rl-recipe", choices=sorted(recipes.RL_RECIPES),
-                   help="how PREF and GT train: ours, paper (RLlib 1.x SAC: [100, 100], lr 3e-3, a 4096 batch per env step) or paper-fast")
+                   help="how PREF and GT train: ours (SB3), paper (RLlib 1.x SAC: [100, 100], lr 3e-3, a 4096 batch per env step), "
+                        "paper-fast, population (SAC [100, 100] lr 3e-3 and PPO as batched populations) or fast "
+                        "(population where its fidelity check holds: SAC)")
     p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages are cached here)")
     p.add_argument("--name", help="run name (default: the preset's)")
     p.add_argument("--task")

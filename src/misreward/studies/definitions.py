@@ -148,13 +148,17 @@ STUDIES: dict[str, Study] = {s.name: s for s in [
           [Block({"feature_set": ["causal", "causal_scratched"]})], task="itch_scratching"),
     Study("datagen", "Noise injection vs RL checkpoints (T-REX style) as the source of the preference "
           "trajectories, with and without distractors (Appendix: data generation).",
-          [Block({"data_source": ["noise", "checkpoints"], "feature_set": ["full", "causal"]})]),
+          [Block({"data_source": ["noise", "checkpoints"], "feature_set": ["full", "causal"]})],
+          # the population backend keeps no RL checkpoints: one SB3 expert (same settings) for both sources
+          base={"expert.backend": "sb3"}),
     Study("klpenalty", "RL on the learned reward minus lambda x the logit of a discriminator pretrained on "
           "reward-learning vs RL state-actions, lambda in {0, 0.01, 0.1, 1, 10} (Appendix: KL penalty).",
           [Block({"kl_penalty": KL_LAMBDAS, "feature_set": ["full"]})], figure="sensitivity"),
     Study("iterative", "The appendix's online loop: roll out the current policy, label new pairs against old "
           "and new trajectories, fine-tune reward and policy, repeat; offline (0 rounds) vs online.",
-          [Block({"iterations": [0, ITERATIONS], "feature_set": ["full", "causal"]})]),
+          [Block({"iterations": [0, ITERATIONS], "feature_set": ["full", "causal"]})],
+          # the online loop fine-tunes an SB3 policy; offline cells train the same way to compare
+          base={"rl.backend": "sb3"}),
 ]}
 
 
