@@ -12,6 +12,7 @@ import torch
 from misreward import pipeline
 from misreward.artifacts import read_json
 from misreward.errors import MisrewardError
+from misreward.pipeline.run import is_population, population_groups
 from misreward.policy.algorithms import RLConfig
 from misreward.policy.population.groups import split
 from misreward.policy.population.stages import PolicyJob, train_population
@@ -87,6 +88,16 @@ def test_two_workers_train_the_same_members(population_run, tmp_path):
     assert {read_json(f"{r['stages']['pref']}/metrics.json")["population"] for r in again["rows"]} == {2}
     for a, b in zip(again["rows"], results["rows"]):
         assert torch.allclose(_weights(Path(a["stages"]["pref"])), _weights(Path(b["stages"]["pref"])), atol=1e-5)
+
+
+def test_the_expert_trains_in_a_population_of_its_own_so_its_data_can_start_early(tmp_path):
+    # The paper preset's first ready policies: the expert (= GT seed 0) and GT seeds 1 and 2.
+    g = pipeline.graph(pipeline.preset("paper"))
+    ready = [n for n in g.nodes.values() if is_population(n) and not n.deps]
+    groups = population_groups(ready, g.nodes, tmp_path, {}, workers=2)
+    assert [[job.directory.name for job in group] for group in groups] == \
+        [[Path(g.expert).name], sorted({Path(b.gt).name for b in g.branches} - {Path(g.expert).name}, key=[Path(n.key).name for n in ready].index)]
+    assert len(population_groups(ready, g.nodes, tmp_path, {}, workers=1)) == 1  # one core: all three together
 
 
 def test_population_variants_the_backend_cannot_train_fail_in_one_line(tmp_path):

@@ -1,17 +1,18 @@
 """Execute a run's stage graph (``pipeline.graph``) and write its Table 1: ``run(cfg, root, name)``.
 
-Stages build in waves, each of the stages whose inputs are all built. Policies of the population
-backend wait until nothing else can be built, and then every ready one trains at once, grouped
-into populations by task and RL config (``policy.population.groups``): the expert with the GT
-policies that share its RL, later every PREF policy with the GT policies not yet trained. A
-stage's result does not depend on its wave or its population, only on its config.
+A stage builds once all its inputs are built (in one process, in waves of ready stages). Policies
+of the population backend wait until nothing else is ready or building, and then every ready one
+trains at once, grouped into populations by task and RL config (``policy.population.groups``):
+the expert with the GT policies that share its RL, later every PREF policy with the GT policies
+not yet trained. A stage's result does not depend on its wave or its population, only on its
+config.
 """
 
 from __future__ import annotations
 
 import logging
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from pathlib import Path
 
 from misreward import tasks
@@ -25,8 +26,8 @@ from misreward.pipeline.config import PipelineConfig, check_run
 from misreward.pipeline.graph import Branch, Graph, Node, graph
 from misreward.pipeline.online import history_entry
 from misreward.policy.kl_penalty import PenalizedReward
-from misreward.policy.population.groups import train_groups
-from misreward.policy.population.stages import PolicyJob
+from misreward.policy.population.groups import split, train_groups
+from misreward.policy.population.stages import PolicyJob, train_population
 from misreward.reward.discriminator import Discriminator
 from misreward.reward.model import RewardModel
 
@@ -51,6 +52,20 @@ def policy_job(node: Node, stages: Path, dirs: dict[str, Path]) -> PolicyJob:
     return PolicyJob(Path(stages), c["task"], c["rl"], c["seed"], kl_penalty=c.get("kl_penalty", 0.0), **read)
 
 
+def population_groups(population: list[Node], nodes: dict[str, Node], stages: Path, dirs: dict[str, Path],
+                      workers: int) -> list[list[PolicyJob]]:
+    """The ready population policies as ``workers`` populations; policies that stages other than
+    evaluations wait on (the expert, whose rollouts are the data) get a worker of their own, so
+    that their dependents start while the others still train."""
+    feeds = {d for n in nodes.values() if n.kind != "evaluations" for d in n.deps}
+    first = [n for n in population if n.key in feeds]
+    rest = [n for n in population if n.key not in feeds]
+    if not first or not rest or workers == 1:
+        return split([policy_job(n, stages, dirs) for n in population], workers)
+    return [*split([policy_job(n, stages, dirs) for n in first], 1),
+            *split([policy_job(n, stages, dirs) for n in rest], workers - 1)]
+
+
 def _run_node(node: Node, stages: str, dirs: dict[str, Path]) -> Path:
     return node.run(Path(stages), dirs)
 
@@ -58,23 +73,42 @@ def _run_node(node: Node, stages: str, dirs: dict[str, Path]) -> Path:
 def execute(nodes: dict[str, Node], stages: Path, workers: int = 1) -> dict[str, Path]:
     """Build every node (finished stages are found, not rebuilt); node key -> stage directory.
 
-    ``workers`` > 1 builds a wave's stages in that many processes (spawned, one torch thread each)."""
+    ``workers`` > 1 builds stages in that many processes (spawned, one torch thread each) as soon
+    as their inputs exist, so a core freed by one population builds the next stages while another
+    population still trains (the expert's data and rewards beside the other GT policies)."""
     dirs: dict[str, Path] = {}
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) if workers > 1 else None
-    try:
+    if workers == 1:
         while wave := next_wave(nodes, set(dirs)):
             if is_population(wave[0]):
-                train_groups([policy_job(n, stages, dirs) for n in wave], workers)
-            todo = [n for n in wave if not is_done(n.directory(stages))]
-            if pool is not None and len(todo) > 1:
-                for node, job in [(n, pool.submit(_run_node, n, str(stages), dirs)) for n in todo]:
-                    dirs[node.key] = job.result()  # the first failure is raised here; finished stages stay cached
-            for node in wave:  # the finished ones (and in one process, the rest) in order
-                dirs[node.key] = dirs.get(node.key) or node.run(stages, dirs)
-    finally:
-        if pool is not None:
-            pool.shutdown()
-    return dirs
+                train_groups([policy_job(n, stages, dirs) for n in wave])
+            for node in wave:
+                dirs[node.key] = node.run(stages, dirs)
+        return dirs
+    running: dict[Future, list[Node]] = {}
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        while True:
+            started = {n.key for group in running.values() for n in group}
+            ready = [n for k, n in nodes.items() if k not in dirs and k not in started and all(d in dirs for d in n.deps)]
+            if found := [n for n in ready if is_done(n.directory(stages))]:
+                for node in found:
+                    dirs[node.key] = node.run(stages, dirs)
+                continue
+            others = [n for n in ready if not is_population(n)]
+            for node in others:
+                running[pool.submit(_run_node, node, str(stages), dirs)] = [node]
+            # Population policies wait until nothing else is ready or building, to train together.
+            population = [n for n in ready if is_population(n)]
+            if population and not any(not is_population(group[0]) for group in running.values()):
+                by_dir = {n.directory(stages): n for n in population}
+                for group in population_groups(population, nodes, stages, dirs, workers):
+                    running[pool.submit(train_population, group)] = [by_dir[job.directory] for job in group]
+            if not running:
+                return dirs
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                future.result()  # the first failure is raised here; finished stages stay cached
+                for node in running.pop(future):
+                    dirs[node.key] = node.run(stages, dirs)
 
 
 def _random_return(test: Trajectories) -> float:
