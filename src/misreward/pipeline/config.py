@@ -101,7 +101,7 @@ PRESETS = {
 RECIPE_PRESETS = {
     # The paper's budget (3 seeds, 1M steps, size L) with its reward training, on the fast path
     # where it is verified (Reacher's SAC as populations, the expert trained with the GT policies;
-    # the assistive tasks' PPO on SB3): Reacher's 9 policies in ~1 h of 2 cores (docs/results.md).
+    # the assistive tasks' PPO on SB3): Reacher's 9 policies and 6 rewards in 117 min on 2 cores (docs/results.md).
     "paper": ("paper", "paper", "fast", "fast"),
     # The paper preset before the fast path: SAC [256, 256] on SB3, minibatch reward training.
     "paper-sb3": ("paper", "ours", "ours", "ours"),
