@@ -14,8 +14,8 @@ are per CPU-second of this process (one torch thread, envs stepped in-process), 
 shared with other jobs still gives comparable figures; wall-clock rates are printed beside.
 
 ``--fidelity`` instead trains the same configs both ways for ``--sac-steps`` / ``--ppo-steps``
-(SAC: the ``population`` recipe's width and learning rate; PPO: Feeding's preset; seeds ``--seeds``, true reward; each SB3 seed and the population in
-its own process) and prints each final deterministic policy's true return and success on the same
+(SAC: the ``population`` recipe's width and learning rate; PPO: Feeding's preset; seeds
+``--seeds``, true reward; each SB3 seed and the population in its own process) and prints each final deterministic policy's true return and success on the same
 evaluation episodes: mean ± std over seeds, per seed, and the training's CPU time.
 
     python benchmarks/bench_population.py [--algos sac ppo] [--ks 1 3 9] [--updates 300] [--widths 100 256]

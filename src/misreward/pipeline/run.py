@@ -98,7 +98,7 @@ def execute(nodes: dict[str, Node], stages: Path, workers: int = 1) -> dict[str,
                 running[pool.submit(_run_node, node, str(stages), dirs)] = [node]
             # Population policies wait until nothing else is ready or building, to train together.
             population = [n for n in ready if is_population(n)]
-            if population and not any(not is_population(group[0]) for group in running.values()):
+            if population and all(is_population(group[0]) for group in running.values()):
                 by_dir = {n.directory(stages): n for n in population}
                 for group in population_groups(population, nodes, stages, dirs, workers):
                     running[pool.submit(train_population, group)] = [by_dir[job.directory] for job in group]
