@@ -59,6 +59,27 @@ def test_summary_and_report_read_only_the_current_budget_and_mark_stale_failures
     assert "-3.00" in html and "-6.00" not in html
 
 
+
+def test_narrowed_runs_add_groups_and_a_rerun_group_replaces_all_its_seeds(tmp_path):
+    """A run narrowed by --factor adds its groups to the study's current cells; rerunning a group
+    at a new budget replaces it (the old row is left out), and the other group keeps its own."""
+    path = study_file(tmp_path, "grow", feature_sets=("full", "causal"))
+    study, out = get_study(path), tmp_path / "out"
+    budget = lambda steps: {"rl": {"steps": steps}}  # noqa: E731
+    cells = {c.factors["feature_set"]: c for c in build_cells(study, settings=budget(800))}
+    for fs, ret in (("full", -9.0), ("causal", -4.0)):
+        store.write_row(out, "grow", cells[fs].key, cell_row(cells[fs], fake_run_row(ret), None, 1.0, str(out)))
+    for fs in ("full", "causal"):
+        run_study(path, out, workers=0, diagnostics=False, overrides={"feature_set": [fs]}, settings=budget(800))
+    df, ignored = store.study_results(out, "grow")
+    assert sorted(df["true_pref"]) == [-9.0, -4.0] and ignored == 0
+    (full_new,) = build_cells(study, overrides={"feature_set": ["full"]}, settings=budget(1200))
+    store.write_row(out, "grow", full_new.key, cell_row(full_new, fake_run_row(-3.0), None, 1.0, str(out)))
+    run_study(path, out, workers=0, diagnostics=False, overrides={"feature_set": ["full"]}, settings=budget(1200))
+    df, ignored = store.study_results(out, "grow")
+    assert dict(zip(df["feature_set"], df["true_pref"])) == {"causal": -4.0, "full": -3.0} and ignored == 1
+    assert [c["task"] for c in store.read_manifest(out, "grow")["cells"]] == [full_new.cfg.task] * 2
+
 # -- Ray ---------------------------------------------------------------------------------------------
 def _parent(pid: int) -> int:
     return int((Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[1])

@@ -294,7 +294,7 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
     cells = build_cells(study, preset, task, seeds, base, overrides, settings)
     diag = {} if diagnostics is True else (diagnostics or None)
     store.write_manifest(out, study.name, {"study": study.name, "description": study.description, "figure": study.figure,
-                                           "cells": [{"key": c.key, "block": c.block, "group": c.group,
+                                           "cells": [{"key": c.key, "task": c.cfg.task, "block": c.block, "group": c.group,
                                                       "factors": c.factors, "seed": c.seed} for c in cells]})
     result = StudyResult(study.name, [c.key for c in cells])
     todo = []

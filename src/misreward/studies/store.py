@@ -62,7 +62,19 @@ def failures(out, study: str | None = None) -> list[dict]:
 
 
 def write_manifest(out, study: str, manifest: dict) -> None:
-    write_json(results_dir(out) / study / MANIFEST, manifest)
+    """Record a run's cells as the study's current ones, keeping the earlier runs' cell groups that
+    this run does not define: a run narrowed by ``--factor`` or made for another ``--task`` adds to
+    the study, while a group it does define is replaced with all its seeds, so no group ever mixes
+    two budgets. A group is (task, block, group); an entry without a task (written before tasks
+    were recorded) counts as any task, so it is replaced rather than kept beside a new budget."""
+    defined = {(c.get("task"), c["block"], c["group"]) for c in manifest["cells"]}
+    tasks = {t for t, _, _ in defined}
+
+    def redefined(c: dict) -> bool:
+        return any((t, c["block"], c["group"]) in defined for t in ([c["task"]] if c.get("task") else tasks))
+
+    kept = [c for c in read_manifest(out, study).get("cells", []) if not redefined(c)]
+    write_json(results_dir(out) / study / MANIFEST, {**manifest, "cells": kept + manifest["cells"]})
 
 
 def read_manifest(out, study: str) -> dict:
