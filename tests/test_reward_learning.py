@@ -62,6 +62,15 @@ def test_soft_labels_are_accepted_and_ties_excluded_from_accuracy():
     assert result["loss"] == pytest.approx(F.binary_cross_entropy_with_logits(pair_logits(model, data), torch.full((45,), 0.5)).item(), rel=1e-5)
 
 
+
+def test_accuracy_is_an_exact_ratio():
+    """9 of 10 pairs right is 0.9 exactly (the verdict's threshold), not float32's 0.89999998."""
+    data = linear_data(5, 3)
+    model = RewardModel([f"f{i}" for i in range(6)], ())
+    labels = (pair_logits(model, data) > 0).numpy().astype(np.float32)
+    labels[0] = 1 - labels[0]
+    assert evaluate(model, PreferenceSet(data.features, data.pairs, labels))["accuracy"] == 0.9
+
 def test_save_load_round_trip_and_width_check(tmp_path):
     model = RewardModel(["a", "b", "c"], (8,), mean=np.array([1.0, 2, 3]), std=np.array([2.0, 2, 2]))
     model.save(tmp_path)

@@ -31,7 +31,9 @@ def verdict(row: dict) -> dict:
     recovered = (row["true_pref"] - row["random_return"]) / gap if abs(gap) > 1e-9 else float("nan")
     return_far = bool(recovered < MAX_RECOVERED_FRACTION)
     success_far = bool(row["success_gt"] >= MIN_GT_SUCCESS and row["success_pref"] < MAX_SUCCESS_RATIO * row["success_gt"])
-    signs = {"high_test_accuracy": bool(row["test_acc"] >= HIGH_TEST_ACCURACY),
+    # Accuracies that reward stages stored as float32 (before ``evaluate`` gave exact ratios) sit up
+    # to 1e-7 below their fraction: 0.9 exactly must count as high.
+    signs = {"high_test_accuracy": bool(row["test_acc"] >= HIGH_TEST_ACCURACY - 1e-6),
              "pref_far_below_gt": return_far or success_far,
              "reward_prefers_pref": bool(row["learned_pref"] > row["learned_gt"])}
     return {"recovered_fraction": recovered, "return_far_below_gt": return_far, "success_far_below_gt": success_far,

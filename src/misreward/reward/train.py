@@ -141,7 +141,8 @@ def evaluate(model: RewardModel, data: PreferenceSet) -> dict:
     loss = F.binary_cross_entropy_with_logits(logits, labels).item()
     strict = labels != 0.5
     correct = ((logits > 0) == (labels > 0.5))[strict]
-    return {"loss": loss, "accuracy": correct.float().mean().item() if strict.any() else float("nan"),
+    # an exact ratio: a float32 mean puts an accuracy of exactly 0.9 a hair below the verdict's 0.9
+    return {"loss": loss, "accuracy": int(correct.sum()) / int(strict.sum()) if strict.any() else float("nan"),
             "n_pairs": int(len(labels))}
 
 
