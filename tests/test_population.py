@@ -51,6 +51,32 @@ def test_a_member_trains_as_it_would_alone_and_on_its_own_reward():
     assert [len(e) for e in episodes] == [8, 8, 8] and all(e[1] < 0 for e in episodes[2])  # logged returns are true ones
 
 
+def _dead_units(flush: bool, monkeypatch) -> Population:
+    """Two members past learning_starts, then four dead hidden units per network whose Adam moments
+    are denormal, as long training leaves them; 200 more steps with or without flushing."""
+    population = Population("reacher", SACSettings.from_kwargs(TINY), [Member(0), Member(1)], 2, 400)
+    population.train(200)
+    for net in (population.agent.actor, population.agent.critic):
+        net.biases[0].data[..., :4] = -1e3  # never active, so no gradient reaches these units' weights
+        for p, rows in ((net.weights[0], (..., slice(0, 4))), (net.biases[0], (..., slice(0, 4))),
+                        (net.weights[1], (slice(None), slice(0, 4)))):
+            for key in ("exp_avg", "exp_avg_sq"):
+                population.agent.optimizers["actor" if net is population.agent.actor else "critic"].state[p][key][rows] = 1e-39
+    with monkeypatch.context() as m:
+        if not flush:
+            m.setattr(torch, "set_flush_denormal", lambda on: True)
+        population.train(200, piece=1)
+    return population
+
+
+def test_flushing_denormals_changes_no_weight_and_ends_with_the_update(monkeypatch):
+    flushed, plain = _dead_units(True, monkeypatch), _dead_units(False, monkeypatch)
+    assert all(torch.equal(a, b) for a, b in zip(flushed.agent.parameters(), plain.agent.parameters()))
+    moments = lambda pop: pop.agent.optimizers["critic"].state[pop.agent.critic.weights[1]]["exp_avg_sq"][:, :4]  # noqa: E731
+    assert (moments(flushed) == 0).all() and (moments(plain) > 0).all()  # the flush ran, and only it zeroed them
+    assert (torch.tensor([1e-39]) * 1.0).item() > 0  # env steps after training see denormals again
+
+
 @pytest.fixture(scope="module", params=["sac", "ppo"])
 def landed(request, tmp_path_factory):
     rl = RLS[request.param]

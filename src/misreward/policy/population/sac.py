@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from misreward.errors import check
-from misreward.policy.population.batched import BatchedMLP, PopulationAgent, rows
+from misreward.policy.population.batched import BatchedMLP, PopulationAgent, flushed_denormals, rows
 from misreward.policy.population.common import (Member, MemberEnvs, MemberPolicy, box_space, check_integers, generator,
                                                 layer_widths, noise, split_kwargs)
 from misreward.threads import torch_threads
@@ -208,8 +208,9 @@ class Population:
             self.buffer.add(obs=obs, next_obs=step.final_obs, action=action, reward=step.reward,
                             done=step.terminated.astype(np.float32))
             if self.num_timesteps > s.learning_starts and (t + 1) % s.train_freq == 0:
-                for _ in range(s.gradient_steps):
-                    self.agent.update(self.buffer.sample(rngs, s.batch_size), gens)
+                with flushed_denormals():
+                    for _ in range(s.gradient_steps):
+                        self.agent.update(self.buffer.sample(rngs, s.batch_size), gens)
             if progress is not None:
                 progress(n)
         envs.close()
