@@ -25,9 +25,9 @@ import torch
 
 from common import machine
 from misreward import tasks
-from misreward.policy.population.batched import flushed_denormals
 from misreward.policy.population.common import generator
 from misreward.policy.population.sac import PopulationSAC, ReplayBuffer, SACSettings
+from misreward.threads import flushed_denormals
 
 
 def sampling_ms(k: int, size: int, n: int = 300) -> float:

@@ -16,6 +16,7 @@ from misreward import artifacts, pipeline, tasks
 from misreward.cli import main
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError
+from misreward.progress import Progress, interrupts_kept
 from misreward.policy.algorithms import RLConfig
 from misreward.reward.model import RewardModel
 
@@ -179,6 +180,27 @@ def test_ctrl_c_during_reward_train_says_nothing_about_stages(tmp_path):
     err = proc.communicate(timeout=60)[1]
     assert proc.returncode == 130 and err.strip().splitlines()[-1] == "misreward: interrupted", err
     assert not (tmp_path / "m").exists() and not list(tmp_path.glob(".m.tmp-*"))
+
+
+def test_a_ctrl_c_that_python_swallows_is_raised_at_the_next_progress_tick(monkeypatch):
+    class Swallows:  # Python only prints an exception raised in __del__, as in an import lock's callback
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)
+
+    lost = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: lost.append(u.exc_type))
+    monkeypatch.setattr(signal, "getsignal", lambda sig: signal.default_int_handler)  # even in a backgrounded suite
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with interrupts_kept():
+            Swallows()  # collected at once: the interrupt is raised inside __del__ and lost
+            assert lost == [KeyboardInterrupt]
+            with pytest.raises(KeyboardInterrupt):
+                Progress(10, "training").update()
+        Progress(10, "training").update()  # outside, the flag is gone
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 # -- one line for bad or degenerate inputs ------------------------------------------------------------

@@ -14,6 +14,7 @@ import sys
 
 from misreward.artifacts import VERIFY_ENV
 from misreward.errors import MisrewardError
+from misreward.progress import interrupts_kept
 
 COMMAND_MODULES = [
     "misreward.tasks.commands",
@@ -52,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "verify", False):  # through the environment, so Ray workers check reused stages too
         os.environ[VERIFY_ENV] = "1"
     try:
-        result = args.func(args)
+        with interrupts_kept():
+            result = args.func(args)
     except (MisrewardError, OSError) as e:  # bad input, or a missing / unwritable path or a full disk
         if args.verbose:
             raise

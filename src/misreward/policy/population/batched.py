@@ -8,7 +8,6 @@ is elementwise, so one Adam over the stacked parameters is K independent Adams (
 
 from __future__ import annotations
 
-from contextlib import contextmanager
 from typing import Iterator, Sequence
 
 import torch
@@ -56,22 +55,6 @@ def stacked_state(modules: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch
 def rows(state: dict[str, torch.Tensor], lo: int, hi: int) -> dict[str, torch.Tensor]:
     """Population rows ``lo:hi`` of a state dict (a member's share), copied out of the population."""
     return {k: v[lo:hi].clone() for k, v in state.items()}
-
-
-@contextmanager
-def flushed_denormals():
-    """Gradient steps with float32 denormals flushed to zero (the CPU's FTZ/DAZ flags).
-
-    Adam's moments of dead ReLU units decay geometrically through the denormal range, which x86
-    computes in microcode: in the paper run's SAC populations half of the Adam moments were
-    denormal after 1M steps and an update cost 23 % more than at the start. A denormal moment moves
-    a weight by < 1e-30, so the weights stay bit for bit the same (tested); only the updates are
-    scoped, since the flags are per thread and MuJoCo steps in this one."""
-    torch.set_flush_denormal(True)
-    try:
-        yield
-    finally:
-        torch.set_flush_denormal(False)
 
 
 def clip_grad_norm_per_member(params: Sequence[torch.Tensor], max_norm: float) -> torch.Tensor:

@@ -18,10 +18,10 @@ import numpy as np
 import torch
 
 from misreward.errors import check
-from misreward.policy.population.batched import BatchedMLP, PopulationAgent, flushed_denormals, rows
+from misreward.policy.population.batched import BatchedMLP, PopulationAgent, rows
 from misreward.policy.population.common import (Member, MemberEnvs, MemberPolicy, box_space, check_integers, generator,
                                                 layer_widths, noise, split_kwargs)
-from misreward.threads import torch_threads
+from misreward.threads import flushed_denormals, torch_threads
 
 LOG_STD_MIN, LOG_STD_MAX = -20, 2  # SB3's clamp
 POLICY_FORMAT = "misreward.population_sac"
