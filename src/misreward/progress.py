@@ -20,8 +20,8 @@ def interrupts_kept():
     """Ctrl-C as a KeyboardInterrupt that cannot be lost. Python raises it at the next bytecode,
     which may run inside a callback whose exceptions it only prints (an import lock's weakref
     callback, while torch imports lazily): 2 of 48 interrupts sent 0-1 s into a ``reward train``
-    were lost so, and the run went on to its end. The flag stays set, so the next progress tick raises it again. A SIGINT that is
-    ignored (a job started with ``nohup`` or ``&``) stays ignored."""
+    were lost so, and the run went on to its end. The flag stays set, so the next progress tick
+    raises it again. A SIGINT that is ignored (a job started with ``nohup`` or ``&``) stays ignored."""
     global _interrupted
     previous = signal.getsignal(signal.SIGINT)
     if previous is not signal.default_int_handler:
