@@ -66,6 +66,19 @@ def test_compiled_per_pair_loop_gives_the_plain_loops_weights(hidden, normalize,
         assert torch.allclose(a, b, rtol=0, atol=1e-6), name
 
 
+@pytest.mark.parametrize("batch_pairs", [1, 16])
+def test_flushing_denormals_leaves_a_rewards_outputs_the_same(monkeypatch, batch_pairs):
+    data = ragged_data(n=12, d=5)
+    data.features[..., 4] = 0  # an always-zero column, like Reacher's fingertip_minus_target_2
+    config = RewardConfig(hidden=(16, 8), lr=0.01, batch_pairs=batch_pairs, normalize=False, max_epochs=30, patience=30)
+    models = {}
+    for flush in ("1", "0"):
+        monkeypatch.setenv("MISREWARD_FLUSH_DENORMALS", flush)
+        models[flush] = train_reward(data, data, [f"f{i}" for i in range(5)], config, seed=3)[0]
+    x = torch.as_tensor(data.features)
+    assert torch.equal(models["1"](x), models["0"](x))
+
+
 def test_trajectory_sampler_learns_and_finds_every_labelled_pair():
     train, val, test = linear_data(40, 1), linear_data(12, 2), linear_data(20, 3)
     config = RewardConfig(hidden=(32,), lr=3e-3, max_epochs=60, sampler="trajectories", batch_pairs=64)

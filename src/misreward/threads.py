@@ -27,13 +27,18 @@ def torch_threads(n: int | None = None):
 
 @contextmanager
 def flushed_denormals():
-    """Gradient steps with float32 denormals flushed to zero (the CPU's FTZ/DAZ flags).
+    """Gradient steps with float32 denormals flushed to zero (the CPU's FTZ/DAZ flags), unless
+    ``MISREWARD_FLUSH_DENORMALS=0`` (which reproduces stages trained before, bit for bit).
 
     Adam's moments of dead ReLU units decay geometrically through the denormal range, which x86
     computes in microcode: in the paper run's SAC populations half of the Adam moments were
-    denormal after 1M steps and an update cost 23 % more than at the start. A denormal moment moves
-    a weight by < 1e-30, so the weights stay bit for bit the same (tested); only the updates are
-    scoped, since the flags are per thread and MuJoCo steps in this one."""
+    denormal after 1M steps and an update cost 23 % more than at the start; the per-pair reward
+    loop ran 2.5x slower. A denormal moment moves a weight by < 1e-30, so a population's weights stay
+    bit for bit the same (tested). Only training is scoped, since the flags are per thread and
+    MuJoCo steps in this one."""
+    if os.environ.get("MISREWARD_FLUSH_DENORMALS", "1") == "0":
+        yield
+        return
     torch.set_flush_denormal(True)
     try:
         yield

@@ -41,7 +41,7 @@ from torch import Tensor, nn
 from misreward.errors import MisrewardError, check
 from misreward.progress import Progress
 from misreward.reward.model import RewardModel
-from misreward.threads import torch_threads
+from misreward.threads import flushed_denormals, torch_threads
 from misreward.validation import check_fields, check_value
 
 SAMPLERS = ("pairs", "trajectories")
@@ -163,7 +163,7 @@ def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[s
     check(isinstance(config.folds, int) and (config.folds == 0 or 2 <= config.folds <= len(train.features)),
           f"folds must be 0 (early stopping on the validation set) or 2..{len(train.features)} (the training "
           f"trajectories) to choose the epochs by cross-validation; got {config.folds!r}")
-    with torch_threads():
+    with torch_threads(), flushed_denormals():
         return _train_reward(train, val, feature_names, config, seed, init)
 
 
