@@ -108,7 +108,8 @@ RECIPE_PRESETS = {
     "paper-exact": ("paper", "paper", "paper", "ours"),
     # The demo's experiment as populations: its expert and data (cached by the demo) are shared.
     "demo-population": ("demo", "paper", "population", "ours"),
-    # The paper preset with PPO on the population backend too (its 1M-step fidelity check is owed).
+    # The paper preset with PPO on the population backend too (its 1M-step check: success holds,
+    # the return criterion not yet; docs/population.md).
     "paper-population": ("paper", "paper", "population", "population"),
 }
 
