@@ -178,7 +178,10 @@ def test_ctrl_c_during_reward_train_says_nothing_about_stages(tmp_path):
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     err = proc.communicate(timeout=60)[1]
-    assert proc.returncode == 130 and err.strip().splitlines()[-1] == "misreward: interrupted", err
+    # 130, or killed by SIGINT: under `python -m`, CPython ends by re-raising SIGINT once a KeyboardInterrupt
+    # has left code it ran through PyRun_String (as an extension's import can), even one we caught after.
+    # A shell sees 130 either way.
+    assert proc.returncode in (130, -signal.SIGINT) and err.strip().splitlines()[-1] == "misreward: interrupted", err
     assert not (tmp_path / "m").exists() and not list(tmp_path.glob(".m.tmp-*"))
 
 
