@@ -7,6 +7,7 @@ import signal
 import stat
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -202,6 +203,15 @@ def test_a_ctrl_c_that_python_swallows_is_raised_at_the_next_progress_tick(monke
             with pytest.raises(KeyboardInterrupt):
                 Progress(10, "training").update()
         Progress(10, "training").update()  # outside, the flag is gone
+        entered = []  # another thread cannot set signal handlers: the context is then a no-op
+
+        def in_thread():
+            with interrupts_kept():
+                entered.append(True)
+        worker = threading.Thread(target=in_thread)
+        worker.start()
+        worker.join()
+        assert entered == [True]
     finally:
         signal.signal(signal.SIGINT, previous)
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import signal
 import sys
+import threading
 import time
 from contextlib import contextmanager
 
@@ -21,10 +22,11 @@ def interrupts_kept():
     which may run inside a callback whose exceptions it only prints (an import lock's weakref
     callback, while torch imports lazily): 2 of 48 interrupts sent 0-1 s into a ``reward train``
     were lost so, and the run went on to its end. The flag stays set, so the next progress tick
-    raises it again. A SIGINT that is ignored (a job started with ``nohup`` or ``&``) stays ignored."""
+    raises it again. A SIGINT that is ignored (a job started with ``nohup`` or ``&``) stays ignored,
+    and a call from another thread (where Python cannot set handlers) is left as it was."""
     global _interrupted
     previous = signal.getsignal(signal.SIGINT)
-    if previous is not signal.default_int_handler:
+    if previous is not signal.default_int_handler or threading.current_thread() is not threading.main_thread():
         yield
         return
 
