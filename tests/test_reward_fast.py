@@ -109,6 +109,20 @@ def test_cross_validated_budget_trains_that_many_epochs_on_all_training_pairs():
             train_reward(train, val, [f"f{i}" for i in range(6)], RewardConfig(folds=folds), seed=1)
 
 
+def test_cross_validation_by_accuracy_picks_the_earliest_best_pooled_accuracy():
+    train, val = linear_data(24, 5), linear_data(4, 6)
+    config = RewardConfig(hidden=(16,), lr=3e-2, max_epochs=30, folds=3, cv_metric="accuracy")
+    _, metrics = train_reward(train, val, [f"f{i}" for i in range(6)], config, seed=1)
+    cv = metrics["cross_validation"]
+    by_loss = train_reward(train, val, [f"f{i}" for i in range(6)], RewardConfig(**{**vars(config), "cv_metric": "loss"}), seed=1)[1]
+    assert cv["metric"] == "accuracy" and len(cv["val_accuracy"]) == 30
+    assert cv["epochs"] == int(np.argmax(cv["val_accuracy"])) + 1 == metrics["epochs"]
+    assert by_loss["cross_validation"]["val_accuracy"] == cv["val_accuracy"]  # the same folds, another pick
+    assert by_loss["epochs"] == int(np.argmin(cv["val_loss"])) + 1
+    with pytest.raises(MisrewardError, match="unknown cv_metric"):
+        train_reward(train, val, [f"f{i}" for i in range(6)], RewardConfig(folds=3, cv_metric="auc"), seed=1)
+
+
 def test_output_bias_option_round_trips_and_old_files_keep_their_bias(tmp_path):
     model = RewardModel(["a", "b"], (8,), output_bias=False)
     assert model.net[-1].bias is None and len(list(model.parameters())) == 3
@@ -128,6 +142,7 @@ def test_existing_configs_keep_their_hashes_and_new_fields_show_when_set():
     assert config_hash({"reward": RewardConfig(hidden=())}) == "343f41669633"
     record = to_jsonable(RewardConfig(sampler="trajectories", folds=5, output_bias=False))
     assert record["sampler"] == "trajectories" and record["folds"] == 5 and record["output_bias"] is False
+    assert "cv_metric" not in record and to_jsonable(RewardConfig(folds=5, cv_metric="accuracy"))["cv_metric"] == "accuracy"
     with pytest.raises(MisrewardError, match="unknown reward sampler"):
         train_reward(ragged_data(), ragged_data(), [f"f{i}" for i in range(4)], RewardConfig(sampler="triplets"))
     with pytest.raises(MisrewardError, match="itself"):

@@ -8,13 +8,14 @@ from misreward.errors import check
 from misreward.output import print_json
 from misreward.overrides import apply
 from misreward.reward.arrays import eval_on_arrays, load_array, read_feature_names, train_on_arrays
-from misreward.reward.train import SAMPLERS, RewardConfig
+from misreward.reward.train import CV_METRICS, SAMPLERS, RewardConfig
 from misreward.validation import check_fields, check_value
 
 
 # flag -> RewardConfig field; the store_true flags switch a default True off
 _REWARD_FLAGS = {"hidden": "hidden", "lr": "lr", "weight_decay": "weight_decay", "batch_pairs": "batch_pairs",
-                 "max_epochs": "max_epochs", "patience": "patience", "sampler": "sampler", "folds": "folds"}
+                 "max_epochs": "max_epochs", "patience": "patience", "sampler": "sampler", "folds": "folds",
+                 "cv_metric": "cv_metric"}
 _REWARD_SWITCHES = {"no_normalize": "normalize", "no_output_bias": "output_bias"}
 
 
@@ -33,6 +34,8 @@ def add_reward_options(p, flags: tuple[str, ...] | None = None) -> None:
         "--sampler": dict(choices=SAMPLERS, help="a step trains on random pairs, or on all pairs among random trajectories "
                                                  "(several times faster)"),
         "--folds": dict(type=int, help="K >= 2: choose the epochs by K-fold cross-validation (small data)"),
+        "--cv-metric": dict(choices=CV_METRICS, help="with --folds: pick the epochs by the folds' lowest held-out loss "
+                                                     "(default) or highest held-out accuracy"),
         "--no-output-bias": dict(action="store_true", help="no bias on the output layer (the paper's network)"),
     }
     for flag, kwargs in options.items():

@@ -19,8 +19,10 @@ How a step picks its pairs:
 
 ``folds=K`` (K >= 2) replaces early stopping on ``val``, which is noise when ``val`` has a few
 trajectories: K-fold cross-validation over the training trajectories (each fold trained for
-``max_epochs``) finds the epoch where the held-out loss pooled over all folds is lowest, and the
-model then trains on all training pairs for that many epochs; ``val`` is only reported.
+``max_epochs``) finds the epoch where the held-out loss pooled over all folds is lowest (or, with
+``cv_metric="accuracy"``, the pooled accuracy highest: the loss keeps rising once the logits grow
+overconfident while the ranking still improves), and the model then trains on all training pairs
+for that many epochs; ``val`` is only reported.
 """
 
 from __future__ import annotations
@@ -45,7 +47,8 @@ from misreward.threads import flushed_denormals, torch_threads
 from misreward.validation import check_fields, check_value
 
 SAMPLERS = ("pairs", "trajectories")
-ADDED_FIELDS = ("sampler", "folds", "output_bias")  # recorded (and hashed) only when not at their defaults
+CV_METRICS = ("loss", "accuracy")
+ADDED_FIELDS = ("sampler", "folds", "cv_metric", "output_bias")  # recorded (and hashed) only when not at their defaults
 
 
 def parse_hidden(value) -> tuple[int, ...]:
@@ -74,6 +77,7 @@ class RewardConfig:
     normalize: bool = True  # standardise inputs with the training features' mean and std
     sampler: str = "pairs"  # what a step trains on: random pairs, or all pairs among random trajectories
     folds: int = 0  # >= 2: choose the number of epochs by K-fold cross-validation instead of early stopping
+    cv_metric: str = "loss"  # what the folds' pooled held-out curve picks the epochs by: lowest loss or highest accuracy
     output_bias: bool = True  # False: no bias on the output layer (the paper's reward network)
 
     def record(self) -> dict:
@@ -163,6 +167,7 @@ def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[s
     check(isinstance(config.folds, int) and (config.folds == 0 or 2 <= config.folds <= len(train.features)),
           f"folds must be 0 (early stopping on the validation set) or 2..{len(train.features)} (the training "
           f"trajectories) to choose the epochs by cross-validation; got {config.folds!r}")
+    check(config.cv_metric in CV_METRICS, f"unknown cv_metric {config.cv_metric!r}; use one of {', '.join(CV_METRICS)}")
     with torch_threads(), flushed_denormals():
         return _train_reward(train, val, feature_names, config, seed, init)
 
@@ -217,20 +222,24 @@ def _fit(train, val, feature_names, config, seed, init, epochs=None):
 
 def _cross_validate(train, feature_names, config, seed, init) -> dict:
     """K-fold over the training trajectories: each fold trains for ``max_epochs`` on the others and
-    records its held-out loss after every epoch; the budget is the epoch where the held-out loss,
-    pooled over the folds' pairs, is lowest."""
+    records its held-out loss and accuracy after every epoch; the budget is the epoch where the
+    curve of ``config.cv_metric``, pooled over the folds' pairs, is best (the earliest such epoch)."""
     n = len(train.features)
     folds = np.array_split(np.random.default_rng(seed).permutation(n), config.folds)
-    curves, weights = [], []
+    losses, accuracies, weights = [], [], []
     for k, held in enumerate(folds):
         fold_train, fold_val = train.subset(np.setdiff1d(np.arange(n), held)), train.subset(held)
         check(len(fold_train.pairs) > 0 and len(fold_val.pairs) > 0,
               f"fold {k + 1} of {config.folds} has no labelled pairs to train on or to validate with; use fewer folds")
         _, history, _ = _fit(fold_train, fold_val, feature_names, config, seed, init, config.max_epochs)
-        curves.append([h["val_loss"] for h in history])
+        losses.append([h["val_loss"] for h in history])
+        accuracies.append([h["val_accuracy"] for h in history])
         weights.append(len(fold_val.pairs))
-    pooled = np.average(curves, axis=0, weights=weights)
-    return {"folds": config.folds, "epochs": int(np.argmin(pooled)) + 1, "val_loss": pooled.round(6).tolist()}
+    pooled_loss = np.average(losses, axis=0, weights=weights)
+    pooled_accuracy = np.average(np.nan_to_num(accuracies, nan=0.0), axis=0, weights=weights)  # nan: a fold of ties only
+    best = np.argmax(pooled_accuracy) if config.cv_metric == "accuracy" else np.argmin(pooled_loss)
+    return {"folds": config.folds, "metric": config.cv_metric, "epochs": int(best) + 1,
+            "val_loss": pooled_loss.round(6).tolist(), "val_accuracy": pooled_accuracy.round(6).tolist()}
 
 
 def _fresh_model(train: PreferenceSet, feature_names: list[str], config: RewardConfig) -> RewardModel:
