@@ -37,6 +37,23 @@ def test_train_then_eval_on_plain_arrays(tmp_path, capsys):
     assert result["n_pairs"] == 190 and result["accuracy"] > 0.85
 
 
+def test_small_validation_splits_choose_the_epochs_by_cross_validated_accuracy(tmp_path):
+    f, r = write_dataset(tmp_path, n=30)
+    base = ["reward", "train", "--features", str(f), "--rewards", str(r), "--hidden", "16", "--max-epochs", "12"]
+    runs = {"auto, 3 held out": [], "--folds 0": ["--folds", "0"], "auto, 24 held out": ["--val-frac", "0.8"],
+            "--cv-metric loss": ["--cv-metric", "loss"]}
+    metrics = {}
+    for name, extra in runs.items():
+        out = tmp_path / name.replace(" ", "_")
+        assert main([*base, "--out", str(out), *extra]) == 0
+        metrics[name] = json.loads((out / "metrics.json").read_text())
+    cv = metrics["auto, 3 held out"]["cross_validation"]
+    assert cv["folds"] == 5 and cv["metric"] == "accuracy" and metrics["auto, 3 held out"]["config"]["folds"] == 5
+    assert metrics["auto, 3 held out"]["epochs"] == cv["epochs"] == int(np.argmax(cv["val_accuracy"])) + 1
+    assert "cross_validation" not in metrics["--folds 0"] and "cross_validation" not in metrics["auto, 24 held out"]
+    assert metrics["--cv-metric loss"]["cross_validation"]["metric"] == "loss"
+
+
 @pytest.mark.parametrize("problem, message", [
     ("rank", "features must have shape (N, T, D)"),
     ("nan", "features contain NaN or inf"),

@@ -52,6 +52,26 @@ def read_feature_names(path: Path | None, d: int) -> list[str]:
     return names
 
 
+SMALL_SPLIT = 20  # held-out trajectories below which early stopping on them is noise (docs/reward-learning.md)
+
+
+def held_out_count(n: int, val_frac: float) -> int:
+    """How many of ``n`` trajectories ``train_on_arrays`` holds out for validation."""
+    return max(2, int(round(val_frac * n)))
+
+
+def small_data_selection(config: RewardConfig, n: int, val_frac: float, folds: int = 5) -> RewardConfig:
+    """``config`` choosing its epochs by ``folds``-fold cross-validation on held-out accuracy when
+    holding out ``val_frac`` of ``n`` trajectories leaves fewer than ``SMALL_SPLIT`` to validate on
+    (Reacher S, 4 held out: test accuracy 0.866 ± 0.008 by early stopping, 0.889 ± 0.003 so);
+    otherwise ``config`` unchanged. Each fold holds out at least 2 trajectories."""
+    n_val = held_out_count(n, val_frac)
+    folds = min(folds, (n - n_val) // 2)
+    if n_val >= SMALL_SPLIT or folds < 2 or config.folds:
+        return config
+    return replace(config, folds=folds, cv_metric="accuracy")
+
+
 def train_on_arrays(features: np.ndarray, rewards: np.ndarray, out: Path, val_frac: float = 0.1, seed: int = 0,
                     config: RewardConfig = RewardConfig(), feature_names: list[str] | None = None,
                     teacher: str = "oracle") -> dict:
@@ -65,7 +85,7 @@ def train_on_arrays(features: np.ndarray, rewards: np.ndarray, out: Path, val_fr
     check_fields(config, "reward")
     teachers.parse(teacher)
     n = len(features)
-    n_val = max(2, int(round(val_frac * n)))
+    n_val = held_out_count(n, val_frac)
     check(n >= 4, f"{n} trajectories are too few to hold out 2 for validation and train on pairs of the rest (2 or more); give at least 4")
     check(n - n_val >= 2, f"--val-frac {val_frac} holds out {n_val} of {n} trajectories, leaving {n - n_val} to train on "
           f"(at least 2 needed); give --val-frac {(n - 2) / n:.2f} or less")

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from misreward.errors import check
 from misreward.output import print_json
 from misreward.overrides import apply
-from misreward.reward.arrays import eval_on_arrays, load_array, read_feature_names, train_on_arrays
+from misreward.reward.arrays import (SMALL_SPLIT, eval_on_arrays, load_array, read_feature_names, small_data_selection,
+                                    train_on_arrays)
 from misreward.reward.train import CV_METRICS, SAMPLERS, RewardConfig
 from misreward.validation import check_fields, check_value
 
@@ -33,7 +35,10 @@ def add_reward_options(p, flags: tuple[str, ...] | None = None) -> None:
         "--no-normalize": dict(action="store_true", help="do not standardise the reward model's inputs"),
         "--sampler": dict(choices=SAMPLERS, help="a step trains on random pairs, or on all pairs among random trajectories "
                                                  "(several times faster)"),
-        "--folds": dict(type=int, help="K >= 2: choose the epochs by K-fold cross-validation (small data)"),
+        "--folds": dict(type=_folds, default="auto",
+                        help="K >= 2: choose the epochs by K-fold cross-validation; 0: early stopping on the validation "
+                             f"split; auto (default): 5 folds by held-out accuracy when the split holds fewer than "
+                             f"{SMALL_SPLIT} trajectories, else early stopping"),
         "--cv-metric": dict(choices=CV_METRICS, help="with --folds: pick the epochs by the folds' lowest held-out loss "
                                                      "(default) or highest held-out accuracy"),
         "--no-output-bias": dict(action="store_true", help="no bias on the output layer (the paper's network)"),
@@ -43,9 +48,13 @@ def add_reward_options(p, flags: tuple[str, ...] | None = None) -> None:
             p.add_argument(flag, **kwargs)
 
 
+def _folds(text: str):
+    return "auto" if text == "auto" else int(text)
+
+
 def reward_settings(args) -> dict:
     """The reward flags given, as RewardConfig fields (``misreward.overrides`` paths under ``reward``)."""
-    given = {field: getattr(args, flag) for flag, field in _REWARD_FLAGS.items() if getattr(args, flag, None) is not None}
+    given = {field: getattr(args, flag) for flag, field in _REWARD_FLAGS.items() if getattr(args, flag, None) not in (None, "auto")}
     return {**given, **{field: False for flag, field in _REWARD_SWITCHES.items() if getattr(args, flag, False)}}
 
 
@@ -62,6 +71,10 @@ def _train(args) -> None:
     check_value("val_frac", args.val_frac)
     features, rewards = load_array(args.features, "features"), load_array(args.rewards, "rewards")
     names = read_feature_names(args.feature_names, features.shape[-1]) if features.ndim == 3 else None
+    if args.folds == "auto" and features.ndim == 3:
+        config = small_data_selection(config, len(features), args.val_frac)
+        if args.cv_metric and config.folds:
+            config = replace(config, cv_metric=args.cv_metric)
     metrics = train_on_arrays(features, rewards, args.out, args.val_frac, args.seed, config, names, args.teacher)
     print_json({k: v for k, v in metrics.items() if k not in ("history", "val_trajectories")})
 
