@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import replace
 from pathlib import Path
 
@@ -49,7 +50,10 @@ def add_reward_options(p, flags: tuple[str, ...] | None = None) -> None:
 
 
 def _folds(text: str):
-    return "auto" if text == "auto" else int(text)
+    try:
+        return "auto" if text == "auto" else int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"takes auto, 0 or a number of folds >= 2; got {text!r}") from None
 
 
 def reward_settings(args) -> dict:
