@@ -40,8 +40,8 @@ def add_reward_options(p, flags: tuple[str, ...] | None = None) -> None:
                         help="K >= 2: choose the epochs by K-fold cross-validation; 0: early stopping on the validation "
                              f"split; auto (default): 5 folds by held-out accuracy when the split holds fewer than "
                              f"{SMALL_SPLIT} trajectories, else early stopping"),
-        "--cv-metric": dict(choices=CV_METRICS, help="with --folds: pick the epochs by the folds' lowest held-out loss "
-                                                     "(default) or highest held-out accuracy"),
+        "--cv-metric": dict(choices=CV_METRICS, help="with --folds K: pick the epochs by the folds' lowest held-out loss "
+                                                     "(default) or highest held-out accuracy (what --folds auto uses)"),
         "--no-output-bias": dict(action="store_true", help="no bias on the output layer (the paper's network)"),
     }
     for flag, kwargs in options.items():
