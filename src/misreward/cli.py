@@ -14,7 +14,7 @@ import sys
 
 from misreward.artifacts import VERIFY_ENV
 from misreward.errors import MisrewardError
-from misreward.progress import interrupts_kept
+from misreward.progress import configure_logging, interrupts_kept
 
 COMMAND_MODULES = [
     "misreward.tasks.commands",
@@ -49,7 +49,7 @@ STAGE_COMMANDS = ("demo", "run", "study")  # the commands that build cached stag
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
+    configure_logging(logging.DEBUG if args.verbose else logging.INFO)
     if getattr(args, "verify", False):  # through the environment, so Ray workers check reused stages too
         os.environ[VERIFY_ENV] = "1"
     try:

@@ -1,19 +1,75 @@
 """Progress with an ETA: a tqdm bar on a terminal, plain log lines (every 10%) elsewhere; each
-tick is also where a long loop notices a Ctrl-C that Python lost."""
+tick is also where a long loop notices a Ctrl-C that Python lost.
+
+Worker processes whose output nobody sees (Ray tasks of a study) also leave a heartbeat: with
+``PROGRESS_DIR_ENV`` set, every bar rewrites a small JSON file there at most every ``BEAT_SECONDS``
+and removes it when closed; the study runner reads them (``heartbeats``) into its own status line,
+so an hour-long population shows how far it is instead of "ETA ?"."""
 
 from __future__ import annotations
 
+import json
 import logging
+import multiprocessing
+import os
 import signal
 import sys
 import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
 from contextlib import contextmanager
+from pathlib import Path
 
 from tqdm import tqdm
 
+from misreward.artifacts import write_json
+
 log = logging.getLogger("misreward")
 _interrupted = False
+LOG_FORMAT, LOG_DATEFMT = "%(asctime)s %(message)s", "%H:%M:%S"
+PROGRESS_DIR_ENV = "MISREWARD_PROGRESS_DIR"
+BEAT_SECONDS = 10.0
+# A beat older than this is a dead process's (SIGKILL leaves its file); PPO's SGD phase between
+# two rollouts can run a minute or more without a tick, so it is generous.
+BEAT_MAX_AGE = 300.0
+
+
+def configure_logging(level: int = logging.INFO) -> None:
+    """The CLI's log format at ``level``; also the initializer of spawned worker processes, which
+    start with no handlers and would drop every progress line."""
+    logging.basicConfig(level=level, format=LOG_FORMAT, datefmt=LOG_DATEFMT)
+
+
+def worker_pool(workers: int) -> ProcessPoolExecutor:
+    """``workers`` spawned processes that log as this one does (at its level, in its format)."""
+    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=configure_logging, initargs=(log.getEffectiveLevel(),))
+
+
+def duration(seconds: float) -> str:
+    s = int(seconds)
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def heartbeats(directory: Path, now: float | None = None) -> list[dict]:
+    """The live beats in ``directory`` (see the module docstring), oldest bar first."""
+    now = time.time() if now is None else now
+    beats = []
+    for path in Path(directory).glob("*.json"):
+        try:
+            beat = json.loads(path.read_text())
+        except (OSError, ValueError):  # removed or replaced while read
+            continue
+        if now - beat.get("updated", 0) <= BEAT_MAX_AGE:
+            beats.append(beat)
+    return sorted(beats, key=lambda b: b["started"])
+
+
+def describe(beat: dict) -> str:
+    """``desc: 41% of 1,000,000 steps, ETA 22m10s`` for a beat."""
+    done, total = beat["done"], beat["total"]
+    eta = duration(beat["elapsed"] * (total - done) / done) if done else "?"
+    return f"{beat['desc']}: {100 * done / total:.0f}% of {total:,} {beat['unit']}s, ETA {eta}"
 
 
 @contextmanager
@@ -49,11 +105,16 @@ class Progress:
         self.total, self.desc, self.unit = max(int(total), 1), desc, unit
         self.n, self.start, self._next_log = 0, time.time(), 0.1
         self.bar = tqdm(total=self.total, desc=desc, unit=unit, dynamic_ncols=True) if sys.stderr.isatty() else None
+        beats = os.environ.get(PROGRESS_DIR_ENV)
+        self.beat = Path(beats) / f"{os.getpid()}-{id(self)}.json" if beats else None
+        self._last_beat = 0.0
 
     def update(self, n: int = 1) -> None:
         if _interrupted:
             raise KeyboardInterrupt
         self.n += n
+        if self.beat is not None and time.time() - self._last_beat >= BEAT_SECONDS:
+            self._write_beat()
         if self.bar is not None:
             self.bar.update(n)
         elif self.n / self.total >= self._next_log:
@@ -64,9 +125,17 @@ class Progress:
             while self._next_log <= self.n / self.total:
                 self._next_log += 0.1
 
+    def _write_beat(self) -> None:
+        self._last_beat = time.time()
+        write_json(self.beat, {"desc": self.desc, "unit": self.unit, "done": self.n, "total": self.total,
+                               "started": self.start, "elapsed": self._last_beat - self.start,
+                               "updated": self._last_beat, "pid": os.getpid()})
+
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+        if self.beat is not None:
+            self.beat.unlink(missing_ok=True)
 
     def __enter__(self):
         return self

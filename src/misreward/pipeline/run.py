@@ -11,8 +11,7 @@ config.
 from __future__ import annotations
 
 import logging
-import multiprocessing
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
 
 from misreward import tasks
@@ -28,6 +27,7 @@ from misreward.pipeline.online import history_entry
 from misreward.policy.kl_penalty import PenalizedReward
 from misreward.policy.population.groups import split, train_groups
 from misreward.policy.population.stages import PolicyJob, train_population
+from misreward.progress import worker_pool
 from misreward.reward.discriminator import Discriminator
 from misreward.reward.model import RewardModel
 
@@ -85,7 +85,7 @@ def execute(nodes: dict[str, Node], stages: Path, workers: int = 1) -> dict[str,
                 dirs[node.key] = node.run(stages, dirs)
         return dirs
     running: dict[Future, list[Node]] = {}
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with worker_pool(workers) as pool:
         while True:
             started = {n.key for group in running.values() for n in group}
             ready = [n for k, n in nodes.items() if k not in dirs and k not in started and all(d in dirs for d in n.deps)]

@@ -24,6 +24,7 @@ from misreward.evaluation.table import verdict
 from misreward.pipeline.config import PipelineConfig
 from misreward.pipeline.graph import Node, graph
 from misreward.pipeline.run import is_population, next_wave, policy_job
+from misreward.progress import PROGRESS_DIR_ENV, describe, duration, heartbeats
 from misreward.policy.population.groups import split
 from misreward.policy.population.stages import PolicyJob, train_population
 from misreward.studies import store
@@ -32,6 +33,7 @@ from misreward.validation import check_value
 
 log = logging.getLogger("misreward")
 RETRIES = 1  # a failed job is retried this many times before it is reported
+BEATS_DIR = ".progress"  # under a study's out: the heartbeats of its Ray jobs' progress bars
 
 
 # -- the jobs (top-level functions: Ray pickles them by reference) ---------------------------
@@ -64,7 +66,7 @@ def shared_nodes(cells: list[Cell]) -> dict[str, Node]:
     return {key: node for key, node in nodes.items() if key in keep}
 
 
-def _build_shared(cells: list[Cell], out: Path, runner, slots: int, study: str, stream) -> None:
+def _build_shared(cells: list[Cell], out: Path, runner, slots: int, study: str, stream, beats: Path | None) -> None:
     """Build the shared stages wave by wave (``pipeline.run.next_wave``), each stage by one job, so
     that no two cells race to build one. Failures are only logged: a stage that reads a failed one
     is left to the cells, which rebuild what they need and report their own failure."""
@@ -79,7 +81,7 @@ def _build_shared(cells: list[Cell], out: Path, runner, slots: int, study: str, 
         else:
             jobs = [Job(n.key, _node_job, (n, str(out), {d: dirs[d] for d in n.deps}), is_cell=False) for n in wave]
             phase = "shared " + ", ".join(dict.fromkeys(n.role for n in wave))
-        p = Progress(study, len(jobs), stream)
+        p = Progress(study, len(jobs), stream, beats=beats)
 
         def done_fn(job, res, p=p):
             p.done += 1
@@ -161,10 +163,11 @@ class StudyResult:
 
 
 class Progress:
-    """Cells done / running / failed with an ETA, one line per change (and every ``every`` s)."""
+    """Cells done / running / failed with an ETA, one line per change (and every ``every`` s); with
+    ``beats``, each live bar of the jobs in flight too (``misreward.progress.heartbeats``)."""
 
-    def __init__(self, study: str, total: int, stream=sys.stderr, every: float = 30.0):
-        self.study, self.total, self.stream, self.every = study, total, stream, every
+    def __init__(self, study: str, total: int, stream=sys.stderr, every: float = 30.0, beats: Path | None = None):
+        self.study, self.total, self.stream, self.every, self.beats = study, total, stream, every, beats
         self.done = self.failed = self.running = 0
         self.start = self.last = time.time()
 
@@ -172,15 +175,15 @@ class Progress:
         left = self.total - self.done - self.failed
         if self.done == 0 or left == 0:
             return "?" if left else "0s"
-        s = int((time.time() - self.start) / (self.done + self.failed) * left)
-        return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+        return duration((time.time() - self.start) / (self.done + self.failed) * left)
 
     def show(self, phase: str = "cells", force: bool = True) -> None:
         if not force and time.time() - self.last < self.every:
             return
         self.last = time.time()
+        bars = "".join(f" | {describe(b)}" for b in heartbeats(self.beats)) if self.beats and self.running else ""
         print(f"[{self.study}] {phase}: {self.done}/{self.total} done, {self.running} running, {self.failed} failed, "
-              f"ETA {self.eta()}", file=self.stream, flush=True)
+              f"ETA {self.eta()}{bars}", file=self.stream, flush=True)
 
 
 def _run_inprocess(jobs: list[Job], progress: Progress, phase: str, on_done, on_fail) -> None:
@@ -212,20 +215,31 @@ def _one_line(e: BaseException) -> str:
     return text[0] if len(text) == 1 else f"{text[0]} ... {text[-1]}"
 
 
+def _beating(beats: str | None, fn, *args):
+    """``fn(*args)`` with its progress bars beating into ``beats`` (a Ray worker's output is not shown)."""
+    if beats is None:
+        return fn(*args)
+    os.environ[PROGRESS_DIR_ENV] = beats
+    try:
+        return fn(*args)
+    finally:
+        os.environ.pop(PROGRESS_DIR_ENV, None)
+
+
 def _run_ray(jobs: list[Job], progress: Progress, phase: str, on_done, on_fail, cpus: float,
              max_in_flight: int | None) -> None:
     import ray
 
     pending, in_flight = list(jobs), {}
-    remote = {}
+    remote = ray.remote(_beating)
+    beats = str(progress.beats) if progress.beats else None
 
     def submit(job: Job) -> None:
-        fn = remote.setdefault(job.fn, ray.remote(job.fn))
         job.attempts += 1
         job.started = time.time()
         # Ray's own retries off: the runner resubmits, so ``attempts`` counts every run of the job
         # (a worker killed for memory included) and retries never stack.
-        in_flight[fn.options(num_cpus=cpus, max_retries=0).remote(*job.args)] = job
+        in_flight[remote.options(num_cpus=cpus, max_retries=0).remote(beats, job.fn, *job.args)] = job
 
     while pending or in_flight:
         while pending and (max_in_flight is None or len(in_flight) < max_in_flight):
@@ -307,18 +321,19 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
     if not todo:
         return result
 
-    if workers == 0:
-        runner, slots = _run_inprocess, 1
+    if workers == 0:  # the bars log in this process
+        runner, slots, beats = _run_inprocess, 1, None
     else:
+        beats = out / BEATS_DIR
         ray = init_ray(address)
         runner = lambda jobs, p, phase, d, f: _run_ray(jobs, p, phase, d, f, cpus_per_cell, workers)  # noqa: E731
         slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1) // cpus_per_cell))
 
     # 1. the stages several cells share (and population-backend policies), built once each
-    _build_shared(todo, out, runner, slots, study.name, stream)
+    _build_shared(todo, out, runner, slots, study.name, stream, beats)
 
     # 2. the cells
-    progress = Progress(study.name, len(todo), stream)
+    progress = Progress(study.name, len(todo), stream, beats=beats)
     jobs = [Job(c.key, _cell_job, (c.to_dict(), str(out), diag)) for c in todo]
 
     def on_done(job, res):

@@ -9,12 +9,11 @@ stage, so which members trained together never changes a stage's name or its res
 from __future__ import annotations
 
 import json
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
 
 from misreward.artifacts import is_done, to_jsonable
 from misreward.errors import check
 from misreward.policy.population.stages import PolicyJob, train_population
+from misreward.progress import worker_pool
 
 # Per-update cost grows sublinearly up to 9 members of [100, 100] (21.7 ms for 9 against 7.2 ms
 # for 1, issue 17's table); past that the batched products are compute-bound and a population
@@ -54,6 +53,6 @@ def train_groups(jobs: list[PolicyJob], workers: int = 1, max_members: int = MAX
         for group in groups:
             train_population(group)
         return
-    with ProcessPoolExecutor(min(workers, len(groups)), mp_context=multiprocessing.get_context("spawn")) as pool:
+    with worker_pool(min(workers, len(groups))) as pool:
         for done in [pool.submit(train_population, group) for group in groups]:
             done.result()  # the first failure is raised here; finished members stay cached

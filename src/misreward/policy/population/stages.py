@@ -162,28 +162,27 @@ def _train(jobs: list[PolicyJob], rl: RLConfig, desc: str) -> None:
         population.load_members([{**torch.load(_piece(job.pieces_dir, start - 1), weights_only=True),
                                   **({"buffer": dict(np.load(_buffer(job.pieces_dir, start - 1)))} if buffered else {})}
                                  for job in jobs])
-    bar = Progress(sum(pieces[start:]), f"{desc} ({len(jobs)} {rl.algo} policies, {jobs[0].task})", "step")
-    for k in range(start, len(pieces)):
-        began, first = time.time(), population.num_timesteps
-        episodes = population.train(pieces[k], piece=k, progress=bar.update)
-        seconds = time.time() - began
-        for i, job in enumerate(jobs):
-            if len(records[i]) > k:  # saved before a kill: the same piece, keep its file
-                continue
-            d, state = job.pieces_dir, population.member_state(i)
-            if buffered:  # before its piece: no piece lacks its buffer
-                with atomic_file(_buffer(d, k), suffix=".tmp.npz") as tmp:  # np.savez appends .npz to other names
-                    np.savez(tmp, **state.pop("buffer"))
-            state["policy"] = population.agent.policy_record(i, population.low, population.high)
-            with atomic_file(_piece(d, k)) as tmp:
-                torch.save(state, tmp)
-                # The record goes first, so every piece file has one; a record without its file is redone.
-                records[i].append({"steps": pieces[k], "num_timesteps": population.num_timesteps, "seconds": seconds,
-                                   "population": len(jobs), "curve": _curve(episodes[i], first, population.num_timesteps)})
-                write_json(d / "pieces.json", records[i])
-        for job in jobs:  # only once every member has piece k: a resume may need piece k - 1's buffer
-            _buffer(job.pieces_dir, k - 1).unlink(missing_ok=True)
-    bar.close()
+    with Progress(sum(pieces[start:]), f"{desc} ({len(jobs)} {rl.algo} policies, {jobs[0].task})", "step") as bar:
+        for k in range(start, len(pieces)):
+            began, first = time.time(), population.num_timesteps
+            episodes = population.train(pieces[k], piece=k, progress=bar.update)
+            seconds = time.time() - began
+            for i, job in enumerate(jobs):
+                if len(records[i]) > k:  # saved before a kill: the same piece, keep its file
+                    continue
+                d, state = job.pieces_dir, population.member_state(i)
+                if buffered:  # before its piece: no piece lacks its buffer
+                    with atomic_file(_buffer(d, k), suffix=".tmp.npz") as tmp:  # np.savez appends .npz to other names
+                        np.savez(tmp, **state.pop("buffer"))
+                state["policy"] = population.agent.policy_record(i, population.low, population.high)
+                with atomic_file(_piece(d, k)) as tmp:
+                    torch.save(state, tmp)
+                    # The record goes first, so every piece file has one; a record without its file is redone.
+                    records[i].append({"steps": pieces[k], "num_timesteps": population.num_timesteps, "seconds": seconds,
+                                       "population": len(jobs), "curve": _curve(episodes[i], first, population.num_timesteps)})
+                    write_json(d / "pieces.json", records[i])
+            for job in jobs:  # only once every member has piece k: a resume may need piece k - 1's buffer
+                _buffer(job.pieces_dir, k - 1).unlink(missing_ok=True)
 
 
 def _land(job: PolicyJob, rl: RLConfig) -> None:

@@ -1,0 +1,71 @@
+"""Progress that reaches the user from worker processes: spawned pool workers log as the parent
+does, and Ray jobs' bars beat into files that the study runner's status line reads."""
+
+import io
+import json
+import logging
+import os
+import time
+
+from misreward import progress
+from misreward.progress import PROGRESS_DIR_ENV, Progress, describe, heartbeats, worker_pool
+from misreward.studies import runner
+
+
+def _count_to(n: int) -> int:
+    with Progress(n, "probe", "it") as bar:
+        for _ in range(n):
+            bar.update()
+    return n
+
+
+def test_a_spawned_worker_logs_its_progress_lines(capfd):
+    logging.getLogger().setLevel(logging.INFO)  # the CLI's level; pytest leaves the root at WARNING
+    with worker_pool(1) as pool:
+        assert pool.submit(_count_to, 4).result() == 4
+    err = capfd.readouterr().err
+    assert "probe: 2/4 it (50%)" in err and "probe: 4/4 it (100%)" in err
+
+
+def test_a_bar_beats_while_it_runs_and_removes_its_beat_when_closed(tmp_path, monkeypatch):
+    monkeypatch.setenv(PROGRESS_DIR_ENV, str(tmp_path))
+    monkeypatch.setattr(progress, "BEAT_SECONDS", 0.0)
+    with Progress(1000, "expert (1 ppo policies, feeding)", "step") as bar:
+        bar.start -= 100.0  # 100 s in
+        bar.update(250)
+        (beat,) = heartbeats(tmp_path)
+        assert (beat["done"], beat["total"]) == (250, 1000)
+        # A quarter done after 100 s: 300 s left.
+        assert describe(beat) == "expert (1 ppo policies, feeding): 25% of 1,000 steps, ETA 5m00s"
+    assert heartbeats(tmp_path) == [] and not list(tmp_path.iterdir())
+
+
+def test_a_dead_process_beat_is_ignored(tmp_path):
+    beat = {"desc": "killed", "unit": "step", "done": 1, "total": 2, "started": 0.0, "elapsed": 1.0, "updated": 1000.0}
+    (tmp_path / "1-1.json").write_text(json.dumps(beat))
+    assert [b["desc"] for b in heartbeats(tmp_path, now=1000.0 + progress.BEAT_MAX_AGE)] == ["killed"]
+    assert heartbeats(tmp_path, now=1001.0 + progress.BEAT_MAX_AGE) == []
+
+
+def _beats_seen(directory: str) -> list[str]:
+    with Progress(10, "population", "step") as bar:
+        bar.update(5)
+        return [b["desc"] for b in heartbeats(directory)]
+
+
+def test_a_ray_job_beats_into_the_study_status_line(tmp_path, monkeypatch):
+    monkeypatch.delenv(PROGRESS_DIR_ENV, raising=False)
+    monkeypatch.setattr(progress, "BEAT_SECONDS", 0.0)
+    # The wrapper every Ray job of a study runs in; the environment is left as it was.
+    assert runner._beating(str(tmp_path), _beats_seen, str(tmp_path)) == ["population"]
+    assert PROGRESS_DIR_ENV not in os.environ and not list(tmp_path.iterdir())
+
+    now = time.time()
+    (tmp_path / "7-7.json").write_text(json.dumps({"desc": "expert (1 ppo policies, feeding)", "unit": "step", "done": 400_000,
+                                                   "total": 1_000_000, "started": now - 60, "elapsed": 60.0, "updated": now}))
+    out = io.StringIO()
+    status = runner.Progress("table1", 1, out, beats=tmp_path)
+    status.running = 1
+    status.show("populations")
+    assert out.getvalue().strip() == ("[table1] populations: 0/1 done, 1 running, 0 failed, ETA ? | "
+                                      "expert (1 ppo policies, feeding): 40% of 1,000,000 steps, ETA 1m30s")
