@@ -5,6 +5,9 @@ import io
 import json
 import logging
 import os
+import socket
+import subprocess
+import sys
 import time
 
 from misreward import progress
@@ -41,10 +44,22 @@ def test_a_bar_beats_while_it_runs_and_removes_its_beat_when_closed(tmp_path, mo
 
 
 def test_a_dead_process_beat_is_ignored(tmp_path):
-    beat = {"desc": "killed", "unit": "step", "done": 1, "total": 2, "started": 0.0, "elapsed": 1.0, "updated": 1000.0}
+    # Another host's beat: only its age tells.
+    beat = {"desc": "elsewhere", "unit": "step", "done": 1, "total": 2, "started": 0.0, "elapsed": 1.0, "updated": 1000.0,
+            "pid": os.getpid(), "host": "another-host"}
     (tmp_path / "1-1.json").write_text(json.dumps(beat))
-    assert [b["desc"] for b in heartbeats(tmp_path, now=1000.0 + progress.BEAT_MAX_AGE)] == ["killed"]
+    assert [b["desc"] for b in heartbeats(tmp_path, now=1000.0 + progress.BEAT_MAX_AGE)] == ["elsewhere"]
     assert heartbeats(tmp_path, now=1001.0 + progress.BEAT_MAX_AGE) == []
+    # This host's beat of a SIGKILLed process (as Ray ends its workers): gone at once, file and all.
+    dead = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    dead.kill()
+    dead.wait()
+    now = time.time()
+    for name, pid in (("killed", dead.pid), ("alive", os.getpid())):
+        (tmp_path / f"{name}.json").write_text(json.dumps({**beat, "desc": name, "pid": pid, "host": socket.gethostname(),
+                                                           "updated": now}))
+    assert [b["desc"] for b in heartbeats(tmp_path, now=now)] == ["alive"]
+    assert not (tmp_path / "killed.json").exists()
 
 
 def _beats_seen(directory: str) -> list[str]:

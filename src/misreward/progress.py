@@ -13,6 +13,7 @@ import logging
 import multiprocessing
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -29,8 +30,8 @@ _interrupted = False
 LOG_FORMAT, LOG_DATEFMT = "%(asctime)s %(message)s", "%H:%M:%S"
 PROGRESS_DIR_ENV = "MISREWARD_PROGRESS_DIR"
 BEAT_SECONDS = 10.0
-# A beat older than this is a dead process's (SIGKILL leaves its file); PPO's SGD phase between
-# two rollouts can run a minute or more without a tick, so it is generous.
+# A beat older than this is a dead process's (SIGKILL leaves its file; on this host its pid tells
+# sooner); PPO's SGD phase between two rollouts can run a minute or more without a tick.
 BEAT_MAX_AGE = 300.0
 
 
@@ -60,9 +61,23 @@ def heartbeats(directory: Path, now: float | None = None) -> list[dict]:
             beat = json.loads(path.read_text())
         except (OSError, ValueError):  # removed or replaced while read
             continue
-        if now - beat.get("updated", 0) <= BEAT_MAX_AGE:
+        if beat.get("host") == socket.gethostname() and not _alive(beat.get("pid", 0)):
+            path.unlink(missing_ok=True)  # a killed process's: Ray SIGKILLs its workers
+        elif now - beat.get("updated", 0) <= BEAT_MAX_AGE:
             beats.append(beat)
     return sorted(beats, key=lambda b: b["started"])
+
+
+def _alive(pid: int) -> bool:
+    if pid <= 0:  # kill(0) would signal our own process group
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def describe(beat: dict) -> str:
@@ -129,7 +144,7 @@ class Progress:
         self._last_beat = time.time()
         write_json(self.beat, {"desc": self.desc, "unit": self.unit, "done": self.n, "total": self.total,
                                "started": self.start, "elapsed": self._last_beat - self.start,
-                               "updated": self._last_beat, "pid": os.getpid()})
+                               "updated": self._last_beat, "pid": os.getpid(), "host": socket.gethostname()})
 
     def close(self) -> None:
         if self.bar is not None:
