@@ -239,7 +239,9 @@ def _run_ray(jobs: list[Job], progress: Progress, phase: str, on_done, on_fail, 
         job.started = time.time()
         # Ray's own retries off: the runner resubmits, so ``attempts`` counts every run of the job
         # (a worker killed for memory included) and retries never stack.
-        in_flight[remote.options(num_cpus=cpus, max_retries=0).remote(beats, job.fn, *job.args)] = job
+        # Named after the job's function, so its worker is titled ``ray::_cell_job`` as before the wrapper.
+        options = dict(name=job.fn.__name__, num_cpus=cpus, max_retries=0)
+        in_flight[remote.options(**options).remote(beats, job.fn, *job.args)] = job
 
     while pending or in_flight:
         while pending and (max_in_flight is None or len(in_flight) < max_in_flight):
