@@ -58,8 +58,19 @@ def test_a_dead_process_beat_is_ignored(tmp_path):
     for name, pid in (("killed", dead.pid), ("alive", os.getpid())):
         (tmp_path / f"{name}.json").write_text(json.dumps({**beat, "desc": name, "pid": pid, "host": socket.gethostname(),
                                                            "updated": now}))
+    (tmp_path / "foreign.json").write_text('{"desc": "no other keys"}')
     assert [b["desc"] for b in heartbeats(tmp_path, now=now)] == ["alive"]
     assert not (tmp_path / "killed.json").exists()
+
+
+def test_a_bar_that_cannot_beat_keeps_counting(tmp_path, monkeypatch):
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv(PROGRESS_DIR_ENV, str(tmp_path / "file"))  # a file where the folder should be
+    monkeypatch.setattr(progress, "BEAT_SECONDS", 0.0)
+    with Progress(3, "probe", "it") as bar:
+        for _ in range(3):
+            bar.update()
+    assert bar.n == 3 and bar.beat is None
 
 
 def _beats_seen(directory: str) -> list[str]:
@@ -77,7 +88,8 @@ def test_a_ray_job_beats_into_the_study_status_line(tmp_path, monkeypatch):
 
     now = time.time()
     (tmp_path / "7-7.json").write_text(json.dumps({"desc": "expert (1 ppo policies, feeding)", "unit": "step", "done": 400_000,
-                                                   "total": 1_000_000, "started": now - 60, "elapsed": 60.0, "updated": now}))
+                                                   "total": 1_000_000, "started": now - 60, "elapsed": 60.0, "updated": now,
+                                                   "pid": os.getpid(), "host": socket.gethostname()}))
     out = io.StringIO()
     status = runner.Progress("table1", 1, out, beats=tmp_path)
     status.running = 1

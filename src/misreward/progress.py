@@ -33,6 +33,7 @@ BEAT_SECONDS = 10.0
 # A beat older than this is a dead process's (SIGKILL leaves its file; on this host its pid tells
 # sooner); PPO's SGD phase between two rollouts can run a minute or more without a tick.
 BEAT_MAX_AGE = 300.0
+BEAT_KEYS = {"desc", "unit", "done", "total", "started", "elapsed", "updated", "pid", "host"}
 
 
 def configure_logging(level: int = logging.INFO) -> None:
@@ -61,9 +62,11 @@ def heartbeats(directory: Path, now: float | None = None) -> list[dict]:
             beat = json.loads(path.read_text())
         except (OSError, ValueError):  # removed or replaced while read
             continue
-        if beat.get("host") == socket.gethostname() and not _alive(beat.get("pid", 0)):
+        if not isinstance(beat, dict) or not BEAT_KEYS <= beat.keys():
+            continue
+        if beat["host"] == socket.gethostname() and not _alive(beat["pid"]):
             path.unlink(missing_ok=True)  # a killed process's: Ray SIGKILLs its workers
-        elif now - beat.get("updated", 0) <= BEAT_MAX_AGE:
+        elif now - beat["updated"] <= BEAT_MAX_AGE:
             beats.append(beat)
     return sorted(beats, key=lambda b: b["started"])
 
@@ -142,9 +145,13 @@ class Progress:
 
     def _write_beat(self) -> None:
         self._last_beat = time.time()
-        write_json(self.beat, {"desc": self.desc, "unit": self.unit, "done": self.n, "total": self.total,
-                               "started": self.start, "elapsed": self._last_beat - self.start,
-                               "updated": self._last_beat, "pid": os.getpid(), "host": socket.gethostname()})
+        try:
+            write_json(self.beat, {"desc": self.desc, "unit": self.unit, "done": self.n, "total": self.total,
+                                   "started": self.start, "elapsed": self._last_beat - self.start,
+                                   "updated": self._last_beat, "pid": os.getpid(), "host": socket.gethostname()})
+        except OSError as e:  # a full disk or a read-only root must not stop an hour of training
+            log.warning("progress heartbeats off: cannot write %s (%s)", self.beat, e)
+            self.beat = None
 
     def close(self) -> None:
         if self.bar is not None:
