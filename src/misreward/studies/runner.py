@@ -24,9 +24,9 @@ from misreward.evaluation.table import verdict
 from misreward.pipeline.config import PipelineConfig
 from misreward.pipeline.graph import Node, graph
 from misreward.pipeline.run import is_population, next_wave, policy_job
-from misreward.progress import PROGRESS_DIR_ENV, describe, duration, heartbeats
 from misreward.policy.population.groups import split
 from misreward.policy.population.stages import PolicyJob, train_population
+from misreward.progress import PROGRESS_DIR_ENV, describe, duration, heartbeats
 from misreward.studies import store
 from misreward.studies.definitions import Cell, Study, build_cells, get_study, hidden_label
 from misreward.validation import check_value
