@@ -15,8 +15,8 @@ from misreward import cli, pipeline
 from misreward.errors import MisrewardError
 from misreward.policy.algorithms import RLConfig
 from misreward.reward.train import RewardConfig
-from misreward.studies import (STUDIES, bootstrap_ci, build_cells, get_study, iqm, load_results, run_study, summarize,
-                               summary)
+from misreward.studies import (STUDIES, bootstrap_ci, build_cells, get_study, iqm, load_results, load_study_file, run_study,
+                               summarize, summary)
 from misreward.studies import store
 from misreward.pipeline.plan import plan_configs
 
@@ -168,6 +168,39 @@ def test_noise_and_table1_studies_in_one_store(root):
     t1_stages = json.loads(df[df.study == "table1"].iloc[0]["stages"])
     d_full = json.loads(df[(df.study == "distractors") & (df.group == "12 · full")].iloc[0]["stages"])
     assert t1_stages["pref"] == d_full["pref"]
+
+
+def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys):
+    study_file = root / "screened.json"
+    study_file.write_text(json.dumps({"name": "screened", "seeds": 1, "base": TINY_JSON,
+                                      "factors": {"feature_set": ["full"], "teacher": ["oracle", "mistakes:eps=0.3"]}}))
+    assert cli.main(["study", str(study_file), "--screen", "--out", str(root), "--workers", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "Pre-RL screen: screened" in out and "2 of 2 cells screened, 0 failed" in out
+    cells = build_cells(load_study_file(study_file))
+    screens = {c.factors["teacher"]: store.read_screen(root, "screened", c.key) for c in cells}
+    assert screens["oracle"]["mislabel_rate"] == 0.0 and 0.15 < screens["mistakes:eps=0.3"]["mislabel_rate"] < 0.45
+    from misreward.pipeline.graph import graph
+
+    for c in cells:
+        s, g = screens[c.factors["teacher"]], graph(c.cfg)
+        (b,) = g.branches
+        metrics = json.loads((g.nodes[b.reward].directory(root / "stages") / "metrics.json").read_text())
+        assert s["test_accuracy"] == metrics["test_accuracy"] and 0 <= s["test_accuracy"] <= 1
+        e = s["epic_rewl"]
+        assert 0 <= e["low"] <= e["distance"] <= e["high"] <= 1
+        assert s["behaviours"]["n"] >= 3 and 1 <= s["behaviours"]["expert_rank"] <= s["behaviours"]["n"] + 1
+        model = json.loads((g.nodes[b.reward].directory(root / "stages") / "reward_model.json").read_text())
+        assert len(s["saliency"]) == 5 and set(s["saliency"]) <= set(model["feature_names"])
+        assert not g.nodes[b.pref].directory(root / "stages").exists()  # no RL on the learned reward
+    table = (root / "results" / "screened" / "screen.md").read_text()
+    assert table.count("| full · oracle |") == 1 and table.count("| full · mistakes:eps=0.3 |") == 1
+    assert not (root / "results" / "screened" / "study.json").exists()  # a screen adds no cells to the study
+    again = run_study(str(study_file), root, workers=0, screen=True)
+    assert len(again.skipped) == 2 and not again.finished
+    assert again.screens[cells[0].key] == screens[cells[0].factors["teacher"]]
+    assert cli.main(["study", str(study_file), "--screen", "--plan", "--out", str(root)]) == 2
+    assert "--plan prices the RL" in capsys.readouterr().err
 
 
 def test_partial_and_complex_studies_run_on_the_assistive_tasks(tmp_path):

@@ -47,7 +47,23 @@ def action_bounds(spec, columns: np.ndarray):
     return lo, hi
 
 
-def _load(path: Path, what: str) -> Trajectories:
+def epic_to_true(spec, learned, traj: Trajectories, n_samples: int = 4096, bootstrap: int = 1000, seed: int = 0) -> dict:
+    """EPIC distance of a learned reward (on the task's full features) to the true one, with the
+    transitions of ``traj`` as the coverage distribution."""
+    acts = action_columns(spec)
+    return epic_distance(feature_reward(spec.true_reward, acts, spec.dim), feature_reward(learned, acts, spec.dim),
+                         *transitions(traj.features, traj.lengths, acts), n_samples=n_samples, bootstrap=bootstrap,
+                         seed=seed).to_dict()
+
+
+def ascent_probe(spec, learned, train: Trajectories, seed: int = 0) -> dict:
+    """The gradient-ascent probe (``diagnostics.probes``) on the reward-learning data, the action
+    columns boxed by the env's limits."""
+    return probe(learned, spec.true_reward, train.features, train.lengths, spec.columns,
+                 bounds=action_bounds(spec, action_columns(spec)), seed=seed)
+
+
+def load_trajectories(path: Path, what: str) -> Trajectories:
     check(Path(path).exists(), f"missing {what} at {path}; rerun the pipeline to rebuild that stage")
     return Trajectories.load(path)
 
@@ -64,7 +80,7 @@ def _subset(traj: Trajectories, n: int, rng) -> Trajectories:
     return traj if len(traj) <= n else traj.subset(np.sort(rng.choice(len(traj), n, replace=False)))
 
 
-def _guard(fn, what: str):
+def guarded(fn, what: str):
     """Run one diagnostic; a data problem (e.g. too few rollouts to split) is recorded, not fatal."""
     try:
         return fn()
@@ -84,9 +100,9 @@ def _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, b
     model = external.load(Path(st["reward"]))  # a RewardModel, or a user's reward (misreward check)
     cols = spec.resolve(model.feature_names)
     names, full_names = list(model.feature_names), spec.columns
-    train = _load(Path(st["dataset"]) / "train.npz", "reward-learning data")
-    pref = _load(Path(st["pref_eval"]) / "rollouts.npz", "PREF rollouts")
-    gt = _load(Path(st["gt_eval"]) / "rollouts.npz", "GT rollouts")
+    train = load_trajectories(Path(st["dataset"]) / "train.npz", "reward-learning data")
+    pref = load_trajectories(Path(st["pref_eval"]) / "rollouts.npz", "PREF rollouts")
+    gt = load_trajectories(Path(st["gt_eval"]) / "rollouts.npz", "GT rollouts")
     check(train.features.shape[-1] == spec.dim, f"the dataset has {train.features.shape[-1]} features but task {spec.name} has {spec.dim}")
     learned = SelectColumns(model, cols, spec.dim)  # the learned reward on the task's full features
     rng = np.random.default_rng(seed)
@@ -127,26 +143,21 @@ def _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, b
     timings["scatter"] = time.perf_counter() - t
 
     t = time.perf_counter()  # EPIC to the true reward on both coverage distributions
-    acts = action_columns(spec)
-    ra, rb = feature_reward(spec.true_reward, acts, spec.dim), feature_reward(learned, acts, spec.dim)
-    res["epic"] = {}
-    for who, traj in (("reward_learning", train), ("rl", pref)):
-        res["epic"][who] = _guard(lambda: epic_distance(ra, rb, *transitions(traj.features, traj.lengths, acts),
-                                                        n_samples=epic_samples, bootstrap=bootstrap, seed=seed).to_dict(), f"EPIC on {who}")
+    res["epic"] = {who: guarded(lambda: epic_to_true(spec, learned, traj, epic_samples, bootstrap, seed), f"EPIC on {who}")
+                   for who, traj in (("reward_learning", train), ("rl", pref))}
     timings["epic"] = time.perf_counter() - t
 
     t = time.perf_counter()  # KL between reward-learning and PREF state-action pairs (paper: 50 trajectories each)
     p, q = _subset(train, kl_trajectories, rng), _subset(pref, kl_trajectories, rng)
-    res["kl"] = _guard(lambda: symmetric_kl(p.features, q.features, p.lengths, q.lengths, seed=seed).to_dict(), "KL")
+    res["kl"] = guarded(lambda: symmetric_kl(p.features, q.features, p.lengths, q.lengths, seed=seed).to_dict(), "KL")
     timings["kl"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    res["probe"] = probe(learned, spec.true_reward, train.features, train.lengths, full_names,
-                         bounds=action_bounds(spec, acts), seed=seed)
+    res["probe"] = ascent_probe(spec, learned, train, seed)
     timings["probe"] = time.perf_counter() - t
 
     t = time.perf_counter()  # scripted behaviours in the real env, against GT's rollouts, PREF's beside them
-    res["behaviours"] = _guard(lambda: behaviour_probe(spec, model.predict, names, expert=gt, policies={"PREF": pref},
+    res["behaviours"] = guarded(lambda: behaviour_probe(spec, model.predict, names, expert=gt, policies={"PREF": pref},
                                                        episodes=probe_episodes, seed=seed, expert_name="GT"), "behaviour probe")
     if "error" not in res["behaviours"]:
         res["figures"]["behaviours"] = _save(behaviour_figure(

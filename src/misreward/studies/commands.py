@@ -131,6 +131,8 @@ def _study(args) -> int:
     settings = {path: steps for path, steps in (("rl.steps", args.rl_steps), ("expert.steps", args.expert_steps))
                 if steps is not None}
     settings.update(parse_assignment(a) for a in args.set or [])
+    check(not (args.plan and args.screen), "--plan prices the RL of a study, and --screen trains none beyond the expert: "
+                                           "drop one of them")
     if args.plan:
         from misreward.studies import store
         from misreward.studies.definitions import build_cells, get_study
@@ -143,7 +145,16 @@ def _study(args) -> int:
         return 0
     result = run_study(args.name, args.out, preset=args.preset, task=args.task, seeds=args.seeds, overrides=overrides,
                        workers=args.workers, address=args.address, cpus_per_cell=args.cpus_per_cell,
-                       diagnostics=not args.no_diagnostics, settings=settings)
+                       diagnostics=not args.no_diagnostics, settings=settings, screen=args.screen)
+    if args.screen:
+        from misreward.diagnostics.screen import markdown
+
+        print(markdown([result.screens[k] for k in result.cells if k in result.screens], result.study))
+        print(f"{result.study}: {len(result.screens)} of {len(result.cells)} cells screened, {len(result.failed)} failed; "
+              f"screens in {Path(args.out) / 'results' / result.study / 'screen'}")
+        for key, error in result.failed.items():
+            print(f"  failed: {key}: {error}")
+        return 0 if result.ok else 1
     print(f"{result.study}: {len(result.cells)} cells, {len(result.skipped)} finished before, "
           f"{len(result.finished)} run now, {len(result.failed)} failed; results in {Path(args.out) / 'results' / result.study}")
     for key, error in result.failed.items():
@@ -170,6 +181,8 @@ def add_study_command(sub) -> None:
     add_set_option(p)
     p.add_argument("--plan", action="store_true", help="print the cells, policies and env steps left to train (and "
                                                        "the core-hours at this cache's measured speed); train nothing")
+    p.add_argument("--screen", action="store_true", help="train only each cell's reward (and the expert) and screen it "
+                                                         "before RL: accuracy, EPIC on the reward-learning data, probes")
     p.add_argument("--verify", action="store_true", help="check every reused stage's files against its SHA-256 manifest")
     p.set_defaults(func=_study)
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from misreward import pipeline
 from misreward.artifacts import is_done
+from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError
 from misreward.evaluation.rows import CellRow, RunRow
 from misreward.evaluation.table import verdict
@@ -66,11 +67,30 @@ def shared_nodes(cells: list[Cell]) -> dict[str, Node]:
     return {key: node for key, node in nodes.items() if key in keep}
 
 
-def _build_shared(cells: list[Cell], out: Path, runner, slots: int, study: str, stream, beats: Path | None) -> None:
-    """Build the shared stages wave by wave (``pipeline.run.next_wave``), each stage by one job, so
-    that no two cells race to build one. Failures are only logged: a stage that reads a failed one
-    is left to the cells, which rebuild what they need and report their own failure."""
-    nodes, stages = shared_nodes(cells), out / "stages"
+def screen_nodes(cells: list[Cell]) -> dict[str, Node]:
+    """What the pre-RL screen of the cells reads: each cell's reward and the expert's evaluation,
+    with the stages they read; each after its inputs."""
+    nodes: dict[str, Node] = {}
+    for c in cells:
+        g = graph(c.cfg)
+        keep = {g.expert_eval, *(b.reward for b in g.branches)}
+        todo = list(keep)
+        while todo:
+            for dep in g.nodes[todo.pop()].deps:
+                if dep not in keep:
+                    keep.add(dep)
+                    todo.append(dep)
+        for key, node in g.nodes.items():
+            if key in keep:
+                nodes.setdefault(key, node)
+    return nodes
+
+
+def _build(nodes: dict[str, Node], out: Path, runner, slots: int, study: str, stream, beats: Path | None) -> None:
+    """Build stages wave by wave (``pipeline.run.next_wave``), each stage by one job, so that no two
+    cells race to build one. Failures are only logged: a stage that reads a failed one is left to
+    the cells, which rebuild what they need and report their own failure."""
+    stages = out / "stages"
     dirs = {key: node.directory(stages) for key, node in nodes.items() if is_done(node.directory(stages))}
     failed: set[str] = set()
     while wave := next_wave(nodes, set(dirs), failed):
@@ -110,6 +130,42 @@ def _cell_job(cell_dict: dict, out: str, diagnostics: dict | None) -> dict:
     result = cell_row(cell, row, diag, time.time() - start, str(Path(out) / "runs" / name))
     store.write_row(out, cell.study, cell.key, result)
     return {"cell": cell.key, "seconds": result.seconds}
+
+
+SCREEN_OPTIONS = ("seed", "epic_samples", "bootstrap", "probe_episodes")  # the diagnostics options a screen takes
+
+
+def _screen_job(cell_dict: dict, out: str, options: dict) -> dict:
+    from misreward import tasks
+    from misreward.diagnostics.screen import screen_reward
+
+    cell = Cell.from_dict(cell_dict)
+    g, stages = graph(cell.cfg), Path(out) / "stages"
+    (branch,) = g.branches
+    expert = Trajectories.load(g.nodes[g.expert_eval].directory(stages) / "rollouts.npz")
+    screen = screen_reward(g.nodes[branch.reward].directory(stages), g.nodes[branch.dataset].directory(stages),
+                           tasks.get(cell.cfg.task), expert, **{k: v for k, v in options.items() if k in SCREEN_OPTIONS})
+    screen = {"cell": cell.key, "group": cell.group, "factors": cell.factors, "seed": cell.seed, "task": cell.cfg.task, **screen}
+    store.write_screen(out, cell.study, cell.key, screen)
+    return screen
+
+
+def _screen(cells: list[Cell], out: Path, runner, study: str, stream, beats: Path | None, options: dict,
+            result: StudyResult) -> None:
+    progress = Progress(study, len(cells), stream, beats=beats)
+
+    def on_done(job, res):
+        progress.done += 1
+        result.finished.append(job.name)
+        result.screens[job.name] = res
+        progress.show("screens")
+
+    def on_fail(job):
+        progress.failed += 1
+        result.failed[job.name] = job.error
+        print(f"[{study}] screen of {job.name} failed after {job.attempts} attempts: {job.error}", file=stream, flush=True)
+
+    runner([Job(c.key, _screen_job, (c.to_dict(), str(out), options)) for c in cells], progress, "screens", on_done, on_fail)
 
 
 def _num(d, key):
@@ -156,6 +212,7 @@ class StudyResult:
     finished: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
     seconds: float = 0.0
+    screens: dict[str, dict] = field(default_factory=dict)  # cell key -> its pre-RL screen (``screen=True``)
 
     @property
     def ok(self) -> bool:
@@ -294,7 +351,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None):
 def run_study(study: Study | str, out, preset: str = "quick", task: str | None = None, seeds: int | None = None,
               base: PipelineConfig | None = None, overrides: dict | None = None, workers: int | None = None,
               address: str | None = None, cpus_per_cell: float = 1, diagnostics: dict | None | bool = True,
-              settings: dict | None = None, stream=sys.stderr) -> StudyResult:
+              settings: dict | None = None, screen: bool = False, stream=sys.stderr) -> StudyResult:
     """Run every unfinished cell of ``study`` under ``out`` (stages in ``out/stages``, cell runs in
     ``out/runs/<study>/<cell>``, result rows in ``out/results/<study>``).
 
@@ -302,6 +359,8 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
     cells in flight (None: as many as the cluster's CPUs allow at ``cpus_per_cell`` each).
     ``diagnostics``: True (defaults), a dict of ``diagnose_run`` options, or False/None to skip.
     ``settings``: PipelineConfig fields set in every cell (see ``build_cells``).
+    ``screen``: train only the cells' rewards (and the expert) and screen each before RL
+    (``diagnostics.screen``) into ``out/results/<study>/screen/``; ``result.screens`` holds them.
     """
     study = get_study(study) if isinstance(study, str) else study
     check_value("workers", workers)
@@ -309,18 +368,25 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
     out = Path(out)
     cells = build_cells(study, preset, task, seeds, base, overrides, settings)
     diag = {} if diagnostics is True else (diagnostics or None)
-    store.write_manifest(out, study.name, {"study": study.name, "description": study.description, "figure": study.figure,
-                                           "cells": [{"key": c.key, "task": c.cfg.task, "block": c.block, "group": c.group,
-                                                      "factors": c.factors, "seed": c.seed} for c in cells]})
+    if not screen:  # a screen adds no rows, so the study's cells stay as they were
+        store.write_manifest(out, study.name, {"study": study.name, "description": study.description, "figure": study.figure,
+                                               "cells": [{"key": c.key, "task": c.cfg.task, "block": c.block, "group": c.group,
+                                                          "factors": c.factors, "seed": c.seed} for c in cells]})
     result = StudyResult(study.name, [c.key for c in cells])
+    done = (lambda c: store.read_screen(out, study.name, c.key) is not None) if screen else \
+        (lambda c: store.is_finished(out, study.name, c.key))
     todo = []
     for c in cells:
-        (result.skipped if store.is_finished(out, study.name, c.key) else todo).append(c)
+        (result.skipped if done(c) else todo).append(c)
     result.skipped = [c.key for c in result.skipped]
     start = time.time()
-    print(f"[{study.name}] {len(cells)} cells: {len(result.skipped)} finished before, {len(todo)} to run"
-          f" ({'in-process' if workers == 0 else 'Ray'})", file=stream, flush=True)
+    print(f"[{study.name}] {len(cells)} cells{' to screen' if screen else ''}: {len(result.skipped)} finished before, "
+          f"{len(todo)} to run ({'in-process' if workers == 0 else 'Ray'})", file=stream, flush=True)
+    if screen:
+        result.screens = {key: store.read_screen(out, study.name, key) for key in result.skipped}
     if not todo:
+        if screen:
+            store.write_screen_table(out, study.name, [result.screens[k] for k in result.cells])
         return result
 
     if workers == 0:  # the bars log in this process
@@ -331,8 +397,15 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
         runner = lambda jobs, p, phase, d, f: _run_ray(jobs, p, phase, d, f, cpus_per_cell, workers)  # noqa: E731
         slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1) // cpus_per_cell))
 
+    if screen:  # rewards and the expert only, then the screen of each cell
+        _build(screen_nodes(todo), out, runner, slots, study.name, stream, beats)
+        _screen(todo, out, runner, study.name, stream, beats, diag or {}, result)
+        store.write_screen_table(out, study.name, [result.screens[k] for k in result.cells if k in result.screens])
+        result.seconds = time.time() - start
+        return result
+
     # 1. the stages several cells share (and population-backend policies), built once each
-    _build_shared(todo, out, runner, slots, study.name, stream, beats)
+    _build(shared_nodes(todo), out, runner, slots, study.name, stream, beats)
 
     # 2. the cells
     progress = Progress(study.name, len(todo), stream, beats=beats)

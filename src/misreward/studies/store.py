@@ -17,6 +17,7 @@ from misreward.studies.aggregate import summarize
 
 RESULTS = "results"
 MANIFEST = "study.json"
+SCREEN = "screen"  # results/<study>/screen/<cell>.json
 
 
 def results_dir(out) -> Path:
@@ -41,6 +42,30 @@ def write_row(out, study: str, key: str, row: CellRow) -> Path:
     with atomic_file(path) as tmp:
         pd.DataFrame([row.record()]).to_parquet(tmp, index=False)
     failure_path(out, study, key).unlink(missing_ok=True)
+    return path
+
+
+def screen_path(out, study: str, key: str) -> Path:
+    """A cell's pre-RL screen (``misreward study --screen``): beside the rows, not one of them."""
+    return results_dir(out) / study / SCREEN / f"{key}.json"
+
+
+def write_screen(out, study: str, key: str, screen: dict) -> None:
+    write_json(screen_path(out, study, key), screen)
+
+
+def read_screen(out, study: str, key: str) -> dict | None:
+    path = screen_path(out, study, key)
+    return read_json(path) if path.exists() else None
+
+
+def write_screen_table(out, study: str, screens: list[dict]) -> Path:
+    """``results/<study>/screen.md``: the screens of a study's cells as one table."""
+    from misreward.diagnostics.screen import markdown
+
+    path = results_dir(out) / study / f"{SCREEN}.md"
+    with atomic_file(path) as tmp:
+        tmp.write_text(markdown(screens, study))
     return path
 
 
