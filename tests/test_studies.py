@@ -174,6 +174,8 @@ def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys):
     study_file = root / "screened.json"
     study_file.write_text(json.dumps({"name": "screened", "seeds": 1, "base": TINY_JSON,
                                       "factors": {"feature_set": ["full"], "teacher": ["oracle", "mistakes:eps=0.3"]}}))
+    policies = lambda: set((root / "stages" / "policies").glob("*"))  # noqa: E731
+    before = policies()
     assert cli.main(["study", str(study_file), "--screen", "--out", str(root), "--workers", "0"]) == 0
     out = capsys.readouterr().out
     assert "Pre-RL screen: screened" in out and "2 of 2 cells screened, 0 failed" in out
@@ -192,7 +194,7 @@ def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys):
         assert s["behaviours"]["n"] >= 3 and 1 <= s["behaviours"]["expert_rank"] <= s["behaviours"]["n"] + 1
         model = json.loads((g.nodes[b.reward].directory(root / "stages") / "reward_model.json").read_text())
         assert len(s["saliency"]) == 5 and set(s["saliency"]) <= set(model["feature_names"])
-        assert not g.nodes[b.pref].directory(root / "stages").exists()  # no RL on the learned reward
+        assert policies() - before <= {g.nodes[g.expert].directory(root / "stages")}  # no RL beyond the expert
     table = (root / "results" / "screened" / "screen.md").read_text()
     assert table.count("| full · oracle |") == 1 and table.count("| full · mistakes:eps=0.3 |") == 1
     assert not (root / "results" / "screened" / "study.json").exists()  # a screen adds no cells to the study

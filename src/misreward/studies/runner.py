@@ -57,9 +57,13 @@ def shared_nodes(cells: list[Cell]) -> dict[str, Node]:
     for g in graphs:
         for key, node in g.nodes.items():
             nodes.setdefault(key, node)
-    keep = {key for key, node in nodes.items() if uses[key] > 1 or is_population(node)}
-    todo = list(keep)
-    while todo:  # and what they read
+    return _with_inputs(nodes, {key for key, node in nodes.items() if uses[key] > 1 or is_population(node)})
+
+
+def _with_inputs(nodes: dict[str, Node], keys: set[str]) -> dict[str, Node]:
+    """The nodes of ``keys`` and every node they read, in ``nodes``' order (each after its inputs)."""
+    keep, todo = set(keys), list(keys)
+    while todo:
         for dep in nodes[todo.pop()].deps:
             if dep not in keep:
                 keep.add(dep)
@@ -73,16 +77,8 @@ def screen_nodes(cells: list[Cell]) -> dict[str, Node]:
     nodes: dict[str, Node] = {}
     for c in cells:
         g = graph(c.cfg)
-        keep = {g.expert_eval, *(b.reward for b in g.branches)}
-        todo = list(keep)
-        while todo:
-            for dep in g.nodes[todo.pop()].deps:
-                if dep not in keep:
-                    keep.add(dep)
-                    todo.append(dep)
-        for key, node in g.nodes.items():
-            if key in keep:
-                nodes.setdefault(key, node)
+        for key, node in _with_inputs(g.nodes, {g.expert_eval, *(b.reward for b in g.branches)}).items():
+            nodes.setdefault(key, node)
     return nodes
 
 
