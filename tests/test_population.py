@@ -103,6 +103,8 @@ def test_each_member_lands_as_its_own_policy_stage(landed):
     assert det(obs).shape == (5, 2) and np.ptp(det(obs), axis=0).max() == 0 and np.ptp(stochastic(obs), axis=0).min() > 0
     assert np.abs(stochastic(obs)).max() <= 1  # within Reacher's action bounds (SAC squashes, PPO clips)
     assert not np.allclose(det(obs), load_stage_policy(dirs[0]).policy_fns()[0](obs))
+    # one observation, one action: the shape env.step takes (the assistive tasks reject (1, A))
+    assert pipeline.stage_policy(dirs[1])(obs[0]).shape == (2,) and pipeline.stage_policy(dirs[1])(obs).shape == (5, 2)
     assert train_population(jobs) == dirs  # cached: nothing trains again
 
 

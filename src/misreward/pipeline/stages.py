@@ -92,7 +92,11 @@ def stage_policy(policy_dir: Path, file: str = "policy.zip", deterministic: bool
 
             check(file == "policy.zip", f"population policy stages keep no checkpoints ({file}); only their final policy")
             actor = load_stage_policy(policy_dir)
-            return lambda obs: actor.act(obs, deterministic)  # sampled with torch's global RNG, as SB3's
+
+            def act(obs):  # sampled with torch's global RNG, as SB3's; one observation gets one action
+                action = actor.act(obs, deterministic)
+                return action[0] if np.ndim(obs) == 1 else action
+            return act
         return policy_fn(load_policy(policy_dir / file, rl["algo"]), deterministic)
     except (OSError, ValueError, KeyError, EOFError, RuntimeError, zipfile.BadZipFile) as e:  # truncated or edited
         raise load_error(policy_dir, f"the policy {file}", e) from None
