@@ -147,9 +147,7 @@ def _study(args) -> int:
                        workers=args.workers, address=args.address, cpus_per_cell=args.cpus_per_cell,
                        diagnostics=not args.no_diagnostics, settings=settings, screen=args.screen)
     if args.screen:
-        from misreward.diagnostics.screen import markdown
-
-        print(markdown([result.screens[k] for k in result.cells if k in result.screens], result.study))
+        print((Path(args.out) / "results" / result.study / "screen.md").read_text())  # the table run_study wrote
         print(f"{result.study}: {len(result.screens)} of {len(result.cells)} cells screened, {len(result.failed)} failed; "
               f"screens in {Path(args.out) / 'results' / result.study / 'screen'}")
         for key, error in result.failed.items():
