@@ -29,6 +29,9 @@ def report(tmp_path_factory):
                     diagnostics={"bootstrap": 50, "epic_samples": 512, "kl_trajectories": 20},
                     overrides={"size": [12], "feature_set": ["full"], "distractors_kept": [0, 8]})
     assert res.ok and len(res.finished) == 3  # k = 8 is `full` again: two rewards and PREF policies to train
+    run_study("distractors", root, base=pipeline.preset("quick", **TINY), workers=0, screen=True,
+              diagnostics={"bootstrap": 50, "epic_samples": 512, "probe_episodes": 2},
+              overrides={"size": [12], "feature_set": ["full"], "distractors_kept": [0, 8]})
     assert cli.main(["report", str(root)]) == 0
     return root, root / "report"
 
@@ -52,6 +55,16 @@ def test_pages_link_only_existing_local_files(report):
     assert "Most confused: " in study and "Least confused: " in study
     assert len(re.findall(r'src="media/[^"]+_saliency_pref\.png"', study)) == 2
     assert study.count('href="run_distractors_') == 3 + 2  # every cell's row and both animated cells link their run
+    # the pre-RL screens beside the verdicts RL gave those cells
+    from misreward.studies import load_results, store
+
+    df, screens = load_results(root, "distractors"), store.read_screens(root, "distractors")
+    assert len(screens) == 3 and "Before RL: the screen" in study
+    verdict = {(r.cell, r.seed): r.misidentified for r in df.itertuples()}
+    mis = [verdict[s["cell"], s["seed"]] for s in screens]
+    caught = sum(m and bool(s["behaviours"]["flagged"]) for m, s in zip(mis, screens))
+    assert f"Of the 3 with RL since, {sum(mis)} " in unescape(study) and f", {caught} of them flagged;" in unescape(study)
+    assert study.count("<td>misidentified</td>") == 2 * sum(mis)  # every cell's table, then the screen's
 
 
 def test_study_lead_is_made_from_the_numbers(report):

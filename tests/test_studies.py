@@ -170,7 +170,7 @@ def test_noise_and_table1_studies_in_one_store(root):
     assert t1_stages["pref"] == d_full["pref"]
 
 
-def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys):
+def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys, tmp_path):
     study_file = root / "screened.json"
     study_file.write_text(json.dumps({"name": "screened", "seeds": 1, "base": TINY_JSON,
                                       "factors": {"feature_set": ["full"], "teacher": ["oracle", "mistakes:eps=0.3"]}}))
@@ -198,6 +198,15 @@ def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys):
     table = (root / "results" / "screened" / "screen.md").read_text()
     assert table.count("| full · oracle |") == 1 and table.count("| full · mistakes:eps=0.3 |") == 1
     assert not (root / "results" / "screened" / "study.json").exists()  # a screen adds no cells to the study
+    # a screened study has a report page before any of its RL: the table and what RL has not decided yet
+    from misreward.reports.html import Media
+    from misreward.reports.study_report import render_study
+
+    assert "screened" in store.studies(root)
+    page = render_study(root, "screened", tmp_path, Media(tmp_path, False), {}).read_text()
+    flagged = sum(bool(s["behaviours"]["flagged"]) for s in screens.values())
+    assert f"Before any RL the screen flagged {flagged} of 2 rewards." in page and page.count("<td>no RL yet</td>") == 2
+    assert f"<td>{screens['oracle']['test_accuracy']:.3f}</td>" in page and "with RL since" not in page
     again = run_study(str(study_file), root, workers=0, screen=True)
     assert len(again.skipped) == 2 and not again.finished
     assert again.screens[cells[0].key] == screens[cells[0].factors["teacher"]]

@@ -56,21 +56,26 @@ def screen_reward(reward_dir, dataset_dir, spec, expert: Trajectories | None = N
     }
 
 
+SCREEN_COLUMNS = ["cell", "seed", "test acc", "mislabelled", "EPIC RewL", "probe", "expert rank", "flagged", "leans on"]
+SCREEN_NOTE = ("Test accuracy on oracle-labelled pairs; EPIC to the true reward on the reward-learning data (95% "
+               "interval); probe: gradient-ascent exploitability score (σ); expert rank: where the learned reward puts the "
+               "expert among the scripted behaviours (1 = first); flagged: behaviours it ranks above the expert although "
+               "they are far below it in truth (docs/probes.md).")
+
+
+def screen_cells(r: dict) -> list[str]:
+    """One screen as the values of ``SCREEN_COLUMNS`` (the markdown table and the study report)."""
+    e, b = r["epic_rewl"], r["behaviours"]
+    return [r["group"], str(r["seed"]), "n/a" if r["test_accuracy"] is None else f"{r['test_accuracy']:.3f}",
+            "n/a" if r["mislabel_rate"] is None else f"{100 * r['mislabel_rate']:.1f} %",
+            "n/a" if "error" in e else f"{e['distance']:.3f} [{e['low']:.3f}, {e['high']:.3f}]", f"{r['probe']['score']:.2f}",
+            "n/a" if b["expert_rank"] is None else f"{b['expert_rank']} of {b['n'] + 1}", ", ".join(b["flagged"]) or "none",
+            ", ".join(r["saliency"][:3])]
+
+
 def markdown(rows: list[dict], title: str) -> str:
     """The screens of a study's cells as one table."""
-    f3 = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
-    lines = [f"## Pre-RL screen: {title}", "",
-             "Test accuracy on oracle-labelled pairs; EPIC to the true reward on the reward-learning data (95% "
-             "interval); probe: gradient-ascent exploitability score (σ); expert rank: where the learned reward puts the "
-             "expert among the scripted behaviours (1 = first); flagged: behaviours it ranks above the expert although "
-             "they are far below it in truth (docs/probes.md). No RL was run.", "",
-             "| cell | seed | test acc | mislabelled | EPIC RewL | probe | expert rank | flagged | leans on |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        e, b = r["epic_rewl"], r["behaviours"]
-        epic = "n/a" if "error" in e else f"{e['distance']:.3f} [{e['low']:.3f}, {e['high']:.3f}]"
-        rank = "n/a" if b["expert_rank"] is None else f"{b['expert_rank']} of {b['n'] + 1}"
-        mis = "n/a" if r["mislabel_rate"] is None else f"{100 * r['mislabel_rate']:.1f} %"
-        lines.append(f"| {r['group']} | {r['seed']} | {f3(r['test_accuracy'])} | {mis} | {epic} | {r['probe']['score']:.2f} | "
-                     f"{rank} | {', '.join(b['flagged']) or 'none'} | {', '.join(r['saliency'][:3])} |")
+    lines = [f"## Pre-RL screen: {title}", "", SCREEN_NOTE + " No RL was run.", "",
+             "| " + " | ".join(SCREEN_COLUMNS) + " |", "|" + "---|" * len(SCREEN_COLUMNS)]
+    lines += ["| " + " | ".join(screen_cells(r)) + " |" for r in rows]
     return "\n".join(lines) + "\n"

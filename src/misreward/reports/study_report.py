@@ -2,7 +2,7 @@
 groups are misidentified, where PREF does best and worst, the factor's trend, whether EPIC ranks
 the rewards differently on the two distributions), the factor figure with bootstrap intervals,
 Table 1 per cell group, EPIC and KL, the PREF | GT animations of the most and least confused
-cells, and every cell with a link to its run page."""
+cells, the pre-RL screens beside the verdicts, and every cell with a link to its run page."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from misreward.artifacts import read_json
+from misreward.diagnostics.screen import SCREEN_COLUMNS, SCREEN_NOTE, screen_cells
 from misreward.evaluation.table import COLUMNS
 from misreward.reports import figures
 from misreward.reports.html import Figure, Link, Media, Table, slug, write_page
@@ -238,6 +239,26 @@ def cell_table(df: pd.DataFrame, study: str, run_pages: dict[str, str]) -> Table
                  classes=_classes(df))
 
 
+def screen_section(screens: list[dict], df: pd.DataFrame) -> tuple[Table, str]:
+    """The cells' pre-RL screens (``misreward study --screen``) beside what RL later showed, and a
+    sentence scoring the behaviour probe's flags against the verdicts of the cells that have one."""
+    verdicts = {(r["cell"], int(r["seed"])): bool(r["misidentified"]) for _, r in df.iterrows()}
+    rows, classes, hits = [], [], {True: [0, 0], False: [0, 0]}  # misidentified -> [flagged, cells]
+    for sc in screens:
+        flagged, verdict = bool(sc["behaviours"]["flagged"]), verdicts.get((sc["cell"], int(sc["seed"])))
+        if verdict is not None:
+            hits[verdict][0] += flagged
+            hits[verdict][1] += 1
+        rows.append(screen_cells(sc) + ["no RL yet" if verdict is None else "misidentified" if verdict else "not misidentified"])
+        classes.append("bad" if flagged else "")
+    text = f"Before any RL the screen flagged {sum(bool(sc['behaviours']['flagged']) for sc in screens)} of {len(screens)} rewards."
+    (mf, mn), (nf, nn) = hits[True], hits[False]
+    if mn + nn:
+        text += (f" Of the {mn + nn} with RL since, {mn} {'was' if mn == 1 else 'were'} misidentified, {mf} of them flagged; "
+                 f"{nf} of the {nn} that were not {'was' if nf == 1 else 'were'} flagged.")
+    return Table(SCREEN_COLUMNS + ["after RL"], rows, classes=classes, caption=SCREEN_NOTE), text
+
+
 # -- the page ---------------------------------------------------------------------------------
 def study_rows(out: Path, study: str) -> tuple[pd.DataFrame, int, dict]:
     """The study's current cells (``store.study_results``: budgets are never mixed) in the study's
@@ -258,6 +279,8 @@ def render_study(out: Path, study: str, report_dir: Path, media: Media, run_page
                "failed": sum(not f["stale"] for f in fails), "ignored": ignored, "groups": None,
                "failures": fails and Table(["cell", "error"], [[f["cell"] + (" (stale: not a current cell)" if f["stale"] else ""),
                                                                 f["error"]] for f in fails])}
+    if screens := store.read_screens(out, study):
+        context["screen"], context["screen_sentence"] = screen_section(screens, df)
     if len(df):
         s = study_summary(df)
         shown, sentence = animations(df, study, media, run_pages)

@@ -59,6 +59,12 @@ def read_screen(out, study: str, key: str) -> dict | None:
     return read_json(path) if path.exists() else None
 
 
+def read_screens(out, study: str) -> list[dict]:
+    """Every pre-RL screen written under ``study`` (one per cell and seed), in file-name order."""
+    folder = results_dir(out) / study / SCREEN
+    return [read_json(p) for p in sorted(folder.glob("*.json"))] if folder.is_dir() else []
+
+
 def write_screen_table(out, study: str, screens: list[dict]) -> Path:
     """``results/<study>/screen.md``: the screens of a study's cells as one table."""
     from misreward.diagnostics.screen import markdown
@@ -125,7 +131,8 @@ def study_results(out, study: str) -> tuple[pd.DataFrame, int]:
 
 def studies(out) -> list[str]:
     d = results_dir(out)
-    return sorted(p.name for p in d.iterdir() if p.is_dir() and (any(p.glob("*.parquet")) or (p / MANIFEST).exists())) if d.exists() else []
+    return sorted(p.name for p in d.iterdir() if p.is_dir() and (any(p.glob("*.parquet")) or (p / MANIFEST).exists()
+                                                                  or any(p.glob(f"{SCREEN}/*.json")))) if d.exists() else []
 
 
 def load_results(out, study: str | None = None) -> pd.DataFrame:
