@@ -243,20 +243,17 @@ def screen_section(screens: list[dict], df: pd.DataFrame) -> tuple[Table, str]:
     """The cells' pre-RL screens (``misreward study --screen``) beside what RL later showed, and a
     sentence scoring the behaviour probe's flags against the verdicts of the cells that have one."""
     verdicts = {(r["cell"], int(r["seed"])): bool(r["misidentified"]) for _, r in df.iterrows()}
-    rows, classes, hits = [], [], {True: [0, 0], False: [0, 0]}  # misidentified -> [flagged, cells]
-    for sc in screens:
-        flagged, verdict = bool(sc["behaviours"]["flagged"]), verdicts.get((sc["cell"], int(sc["seed"])))
-        if verdict is not None:
-            hits[verdict][0] += flagged
-            hits[verdict][1] += 1
-        rows.append(screen_cells(sc) + ["no RL yet" if verdict is None else "misidentified" if verdict else "not misidentified"])
-        classes.append("bad" if flagged else "")
-    text = f"Before any RL the screen flagged {sum(bool(sc['behaviours']['flagged']) for sc in screens)} of {len(screens)} rewards."
-    (mf, mn), (nf, nn) = hits[True], hits[False]
-    if mn + nn:
-        text += (f" Of the {mn + nn} with RL since, {mn} {'was' if mn == 1 else 'were'} misidentified, {mf} of them flagged; "
-                 f"{nf} of the {nn} that were not {'was' if nf == 1 else 'were'} flagged.")
-    return Table(SCREEN_COLUMNS + ["after RL"], rows, classes=classes, caption=SCREEN_NOTE), text
+    flagged = [bool(sc["behaviours"]["flagged"]) for sc in screens]
+    after = [verdicts.get((sc["cell"], int(sc["seed"]))) for sc in screens]
+    rows = [screen_cells(sc) + ["no RL yet" if v is None else "misidentified" if v else "not misidentified"]
+            for sc, v in zip(screens, after)]
+    text = f"Before any RL the screen flagged {sum(flagged)} of {len(screens)} rewards."
+    if ran := [(f, v) for f, v in zip(flagged, after) if v is not None]:
+        bad, good = [f for f, v in ran if v], [f for f, v in ran if not v]
+        were = lambda n: "was" if n == 1 else "were"  # noqa: E731
+        text += (f" Of the {len(ran)} with RL since, {len(bad)} {were(len(bad))} misidentified, {sum(bad)} of them flagged; "
+                 f"{sum(good)} of the {len(good)} that were not {were(sum(good))} flagged.")
+    return Table(SCREEN_COLUMNS + ["after RL"], rows, classes=["bad" if f else "" for f in flagged], caption=SCREEN_NOTE), text
 
 
 # -- the page ---------------------------------------------------------------------------------
