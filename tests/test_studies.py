@@ -210,6 +210,9 @@ def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys, 
     again = run_study(str(study_file), root, workers=0, screen=True)
     assert len(again.skipped) == 2 and not again.finished
     assert again.screens[cells[0].key] == screens[cells[0].factors["teacher"]]
+    fewer = run_study(str(study_file), root, workers=0, screen=True, diagnostics={"probe_episodes": 1})
+    assert len(fewer.finished) == 2 and not fewer.skipped  # other options: screened again, not reused
+    assert {s["options"]["probe_episodes"] for s in fewer.screens.values()} == {1}
     assert cli.main(["study", str(study_file), "--screen", "--plan", "--out", str(root)]) == 2
     assert "--plan prices the RL" in capsys.readouterr().err
 

@@ -6,6 +6,7 @@ stopping the others; finished cells (a result file in the store) are skipped on 
 
 from __future__ import annotations
 
+import inspect
 import json
 import logging
 import os
@@ -131,6 +132,15 @@ def _cell_job(cell_dict: dict, out: str, diagnostics: dict | None) -> dict:
 SCREEN_OPTIONS = ("seed", "epic_samples", "bootstrap", "probe_episodes")  # the diagnostics options a screen takes
 
 
+def screen_options(diagnostics: dict) -> dict:
+    """The options a screen runs with (``diagnostics``' screen options over ``screen_reward``'s
+    defaults), recorded in each screen: a rerun reuses only screens made with the same ones."""
+    from misreward.diagnostics.screen import screen_reward
+
+    defaults = {k: p.default for k, p in inspect.signature(screen_reward).parameters.items() if k in SCREEN_OPTIONS}
+    return {**defaults, **{k: v for k, v in diagnostics.items() if k in SCREEN_OPTIONS}}
+
+
 def _screen_job(cell_dict: dict, out: str, options: dict) -> dict:
     from misreward import tasks
     from misreward.diagnostics.screen import screen_reward
@@ -140,8 +150,9 @@ def _screen_job(cell_dict: dict, out: str, options: dict) -> dict:
     (branch,) = g.branches
     expert = Trajectories.load(g.nodes[g.expert_eval].directory(stages) / "rollouts.npz")
     screen = screen_reward(g.nodes[branch.reward].directory(stages), g.nodes[branch.dataset].directory(stages),
-                           tasks.get(cell.cfg.task), expert, **{k: v for k, v in options.items() if k in SCREEN_OPTIONS})
-    screen = {"cell": cell.key, "group": cell.group, "factors": cell.factors, "seed": cell.seed, "task": cell.cfg.task, **screen}
+                           tasks.get(cell.cfg.task), expert, **options)
+    screen = {"cell": cell.key, "group": cell.group, "factors": cell.factors, "seed": cell.seed, "task": cell.cfg.task,
+              "options": options, **screen}
     store.write_screen(out, cell.study, cell.key, screen)
     return screen
 
@@ -369,7 +380,8 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
                                                "cells": [{"key": c.key, "task": c.cfg.task, "block": c.block, "group": c.group,
                                                           "factors": c.factors, "seed": c.seed} for c in cells]})
     result = StudyResult(study.name, [c.key for c in cells])
-    done = (lambda c: store.read_screen(out, study.name, c.key) is not None) if screen else \
+    options = screen_options(diag or {})
+    done = (lambda c: (store.read_screen(out, study.name, c.key) or {}).get("options") == options) if screen else \
         (lambda c: store.is_finished(out, study.name, c.key))
     todo = []
     for c in cells:
@@ -395,7 +407,7 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
 
     if screen:  # rewards and the expert only, then the screen of each cell
         _build(screen_nodes(todo), out, runner, slots, study.name, stream, beats)
-        _screen(todo, out, runner, study.name, stream, beats, diag or {}, result)
+        _screen(todo, out, runner, study.name, stream, beats, options, result)
         store.write_screen_table(out, study.name, [result.screens[k] for k in result.cells if k in result.screens])
         result.seconds = time.time() - start
         return result
