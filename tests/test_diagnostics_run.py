@@ -2,11 +2,13 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from misreward import cli, pipeline
+from misreward.data.trajectories import Trajectories
 from misreward.diagnostics import diagnose_run
 from misreward.errors import MisrewardError
 from misreward.policy.algorithms import RLConfig
@@ -50,6 +52,16 @@ def test_diagnose_a_real_run(tiny_run):
         assert spread["reward learning"]["std"]["target_0"] == 0.0  # the target never moves in an episode
         assert set(spread) == {"reward learning", "PREF", "GT"}
         assert r["true_pref"] == pytest.approx(next(x["true_pref"] for x in results["rows"] if x["feature_set"] == r["feature_set"]))
+        # PREF's steps outside the range of the reward-learning data, recounted trajectory by trajectory
+        stages = next(x["stages"] for x in results["rows"] if x["feature_set"] == r["feature_set"])
+        train, pref = (Trajectories.load(Path(stages[k]) / f) for k, f in (("dataset", "train.npz"), ("pref_eval", "rollouts.npz")))
+        data, steps = (np.concatenate([t.features[i, :n] for i, n in enumerate(t.lengths)]) for t in (train, pref))
+        outside = (steps < data.min(0)) | (steps > data.max(0))
+        sup = r["support"]
+        assert list(sup["pref"]["fraction"].values()) == pytest.approx(outside.mean(0).tolist())
+        inputs = [list(sup["pref"]["fraction"]).index(f) for f in r["features"]]
+        assert sup["pref"]["any_input"] == pytest.approx(outside[:, inputs].any(1).mean()) and 0 <= sup["gt"]["any_input"] <= 1
+        assert f"{100 * sup['pref']['any_input']:.0f}% of PREF's steps, {100 * sup['gt']['any_input']:.0f}% of GT's" in md
     # seeded: a second diagnosis reproduces EPIC and KL exactly
     again = diagnose_run(run_dir, out=run_dir / "again", bootstrap=200)
     assert again["rows"][0]["epic"] == report["rows"][0]["epic"] and again["rows"][1]["kl"] == report["rows"][1]["kl"]

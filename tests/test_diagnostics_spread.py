@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from misreward.diagnostics import feature_correlations, feature_spread, scatter_figure, spread_figure
+from misreward.diagnostics import feature_correlations, feature_spread, off_support, scatter_figure, spread_figure
 from misreward.errors import MisrewardError
 
 
@@ -43,3 +43,16 @@ def test_spread_figure_and_scatter_report_the_numbers():
     assert f"{rho:+.2f}" in fig.axes[0].get_title()
     corr = feature_correlations(f, r)
     assert corr[0] == pytest.approx(expected, abs=1e-9) and abs(corr[1]) < 0.3
+
+
+def test_off_support_counts_the_steps_outside_the_reference_range_per_feature():
+    ref = np.array([[[0.0, -1.0], [1.0, 1.0], [50.0, 50.0]]])  # the last step is padding: not part of the range
+    x = np.array([[[0.5, 0.0], [2.0, 0.0], [0.5, 1.5], [-0.1, -1.0]],
+                  [[9.0, 9.0], [9.0, 9.0], [9.0, 9.0], [9.0, 9.0]]])  # the second trajectory is all padding
+    off = off_support(ref, [2], x, [4, 0])
+    assert off.shape == (4, 2)
+    np.testing.assert_array_equal(off, [[False, False], [True, False], [False, True], [True, False]])
+    np.testing.assert_allclose(off.mean(0), [0.5, 0.25])
+    assert not off_support(ref, [2], ref[:, :2]).any()  # the data itself is on its support
+    with pytest.raises(MisrewardError, match="3 columns but the reference has 2"):
+        off_support(ref, [2], np.zeros((1, 2, 3)))

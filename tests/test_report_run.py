@@ -53,6 +53,9 @@ def test_report_opens_with_sentences_from_the_numbers(run):
     assert re.search(r"PREF succeeds in [0-3]/3", lead)
     top = diag["rows"][0]["saliency"]["pref"]["ranking"][0]
     assert f"Diagnostics of full (seed 0): the reward leans most on {top}" in lead and "EPIC distance" in lead
+    sup = diag["rows"][0]["support"]
+    assert (f"{100 * sup['pref']['any_input']:.0f}% of PREF's steps (GT's: {100 * sup['gt']['any_input']:.0f}%) leave the "
+            "range its inputs took in the reward-learning data") in lead
     # every diagnostics figure is on the page, copied next to it
     for r in diag["rows"]:
         for key in ("saliency_pref", "saliency_gt", "spread", "scatter"):

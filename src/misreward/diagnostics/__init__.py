@@ -11,9 +11,9 @@ from misreward.diagnostics.probes import controllable_features, probe
 from misreward.diagnostics.run import diagnose_run
 from misreward.diagnostics.saliency import SelectColumns, finite_difference, saliency, saliency_figure, saliency_summary
 from misreward.diagnostics.scatter import feature_correlations, scatter_figure
-from misreward.diagnostics.spread import feature_spread, spread_figure, spread_table
+from misreward.diagnostics.spread import feature_spread, off_support, spread_figure, spread_table
 
 __all__ = ["EpicResult", "SelectColumns", "KLResult", "canonicalize", "controllable_features", "diagnose_run", "epic_distance",
-           "feature_correlations", "feature_reward", "feature_spread", "finite_difference", "probe", "saliency",
+           "feature_correlations", "feature_reward", "feature_spread", "finite_difference", "off_support", "probe", "saliency",
            "saliency_figure", "saliency_summary", "scatter_figure", "spread_figure", "spread_table",
            "symmetric_kl", "transitions"]

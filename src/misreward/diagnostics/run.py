@@ -20,7 +20,7 @@ from misreward.diagnostics.kl import symmetric_kl
 from misreward.diagnostics.probes import probe
 from misreward.diagnostics.saliency import SelectColumns, saliency, saliency_figure, saliency_summary
 from misreward.diagnostics.scatter import feature_correlations, scatter_figure
-from misreward.diagnostics.spread import feature_spread, spread_figure
+from misreward.diagnostics.spread import feature_spread, off_support, spread_figure
 from misreward.errors import MisrewardError, check
 from misreward.reward import external
 
@@ -127,6 +127,10 @@ def _diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, b
     res["spread"] = {src: {k: dict(zip(full_names, v.tolist())) for k, v in s.items()} for src, s in table.items()}
     res["figures"]["spread"] = _save(spread_figure(table, full_names, "std", f"{row['feature_set']} seed {row['seed']}: feature std per trajectory"),
                                      out / f"{prefix}_spread.png")
+    res["support"] = {}  # how much of each policy's rollouts leaves the values the reward learned from
+    for who, traj in (("pref", pref), ("gt", gt)):
+        off = off_support(train.features, train.lengths, traj.features, traj.lengths)
+        res["support"][who] = {"any_input": float(off[:, cols].any(1).mean()), "fraction": dict(zip(full_names, off.mean(0).tolist()))}
     timings["spread"] = time.perf_counter() - t
 
     t = time.perf_counter()  # scatter of the features the learned reward leans on most (on PREF)
@@ -226,12 +230,31 @@ def markdown(report: dict) -> str:
         fig = r["figures"]
         lines += ["", f"### {r['feature_set']}, seed {r['seed']}", "",
                   f"Saliency ranking on PREF rollouts: {', '.join(r['saliency']['pref']['ranking'][:5])}.", "",
+                  support_sentence(r), "",
                   f"![saliency PREF]({fig['saliency_pref']}) ![saliency GT]({fig['saliency_gt']})", "",
                   f"![spread]({fig['spread']})", "", f"![scatter]({fig['scatter']})"]
         if "behaviours" in fig:
             lines += ["", f"Behaviour probe: {r['behaviours']['verdict']}", "", behaviour_table(r["behaviours"]), "",
                       f"![behaviours]({fig['behaviours']})"]
     return "\n".join(lines) + "\n"
+
+
+def off_support_top(r: dict, k: int = 3) -> list[tuple[str, float]]:
+    """The ``k`` reward inputs PREF's steps leave the reward-learning data's range on most often,
+    with their fractions (a diagnosed row's ``support``; none where it never leaves it)."""
+    frac = r["support"]["pref"]["fraction"]
+    return sorted(((f, frac[f]) for f in r["features"] if frac[f] > 0), key=lambda p: -p[1])[:k]
+
+
+def support_sentence(r: dict) -> str:
+    """Where PREF and GT leave the reward-learning data's range, for one diagnosed row."""
+    sup = r.get("support")
+    if not sup:  # diagnosed before the support check existed
+        return "Off the reward-learning data's range: not measured."
+    top = off_support_top(r)
+    return (f"Off the reward-learning data's range (any of the reward's inputs outside its [min, max] there): "
+            f"{100 * sup['pref']['any_input']:.0f}% of PREF's steps, {100 * sup['gt']['any_input']:.0f}% of GT's"
+            + (f"; most often {', '.join(f'`{f}` {100 * v:.0f}%' for f, v in top)}." if top else "."))
 
 
 def _flags(probe: dict) -> str:

@@ -1,5 +1,8 @@
 """Feature spread maps: per-feature standard deviation, variance and range over a trajectory or a
-set, and a heatmap comparing distributions (reward-learning data, PREF rollouts, GT rollouts)."""
+set, and a heatmap comparing distributions (reward-learning data, PREF rollouts, GT rollouts);
+and ``off_support``: which steps of a policy's rollouts leave the range each feature took in the
+reward-learning data, the per-feature reading of "RL drives the policy off the training
+distribution" (the symmetric KL names no feature and saturates once a discriminator separates the two)."""
 
 from __future__ import annotations
 
@@ -40,6 +43,16 @@ def feature_spread(features, lengths=None, per: str = "trajectory") -> dict[str,
 def spread_table(sources: Mapping[str, tuple], per: str = "trajectory") -> dict[str, dict[str, np.ndarray]]:
     """``{name: (features, lengths)}`` -> ``{name: feature_spread(...)}``."""
     return {name: feature_spread(f, lens, per) for name, (f, lens) in sources.items()}
+
+
+def off_support(reference, reference_lengths, features, lengths=None) -> np.ndarray:
+    """(M, D) bools: which of ``features``' M valid steps (of (N, T, D)) lie outside, feature by
+    feature, the [min, max] that feature took over ``reference``'s valid steps (the reward-learning
+    data). ``.mean(0)``: each feature's fraction of steps off the data's support."""
+    ref = valid_steps(as_finite(reference, "reference features", ndim=(2, 3)), reference_lengths)
+    x = valid_steps(as_finite(features, "features", ndim=(2, 3)), lengths)
+    check(x.shape[1] == ref.shape[1], f"features have {x.shape[1]} columns but the reference has {ref.shape[1]}")
+    return (x < ref.min(0)) | (x > ref.max(0))
 
 
 def spread_figure(table: Mapping[str, Mapping[str, np.ndarray]], feature_names: Sequence[str], stat: str = "std",

@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 
 from misreward import tasks  # noqa: E402
 from misreward.artifacts import read_json, to_jsonable  # noqa: E402
+from misreward.diagnostics.run import off_support_top  # noqa: E402
 from misreward.errors import MisrewardError  # noqa: E402
 from misreward.evaluation import table as t1  # noqa: E402
 from misreward.reports import figures  # noqa: E402
@@ -155,6 +156,11 @@ def diagnostics_sentences(diagnostics: dict, task: str) -> list[str]:
                      "closer to it where the policy went" if b["high"] < a["low"] else "about equally far on both")
             parts.append(f"its EPIC distance to the true reward is {_f(a['distance'], 3)} on the reward-learning data and "
                          f"{_f(b['distance'], 3)} on PREF's rollouts ({drift})")
+        if sup := r.get("support"):
+            top = off_support_top(r, 2)
+            parts.append(f"{100 * sup['pref']['any_input']:.0f}% of PREF's steps (GT's: {100 * sup['gt']['any_input']:.0f}%) "
+                         f"leave the range its inputs took in the reward-learning data"
+                         + (f", most often {_join([f'{f} ({100 * v:.0f}%)' for f, v in top])}" if top else ""))
         if isinstance(r.get("probe"), dict) and "verdict" in r["probe"]:
             parts.append(f"the pre-RL feature probe finds: {r['probe']['verdict']}")
         if isinstance(r.get("behaviours"), dict) and "verdict" in r["behaviours"]:
