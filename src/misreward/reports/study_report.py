@@ -273,7 +273,7 @@ def render_study(out: Path, study: str, report_dir: Path, media: Media, run_page
     df, ignored, manifest = study_rows(out, study)
     fails = store.failures(out, study)
     context = {"description": manifest.get("description", ""), "finished": len(df), "total": len(manifest.get("cells", [])) or len(df),
-               "failed": sum(not f["stale"] for f in fails), "ignored": ignored, "groups": None,
+               "failed": sum(not f["stale"] for f in fails), "ignored": ignored, "groups": None, "screen": None,
                "failures": fails and Table(["cell", "error"], [[f["cell"] + (" (stale: not a current cell)" if f["stale"] else ""),
                                                                 f["error"]] for f in fails])}
     if screens := store.read_screens(out, study):
