@@ -60,11 +60,16 @@ def test_pages_link_only_existing_local_files(report):
 
     df, screens = load_results(root, "distractors"), store.read_screens(root, "distractors")
     assert len(screens) == 3 and "Before RL: the screen" in study
-    verdict = {(r.cell, r.seed): r.misidentified for r in df.itertuples()}
-    mis = [verdict[s["cell"], s["seed"]] for s in screens]
-    caught = sum(m and bool(s["behaviours"]["flagged"]) for m, s in zip(mis, screens))
-    assert f"Of the 3 with RL since, {sum(mis)} " in unescape(study) and f", {caught} of them flagged;" in unescape(study)
-    assert study.count("<td>misidentified</td>") == 2 * sum(mis)  # every cell's table, then the screen's
+    from misreward.evaluation.table import verdict
+
+    v = {(r["cell"], r["seed"]): verdict(r.to_dict()) for _, r in df.iterrows()}
+    failed = [v[s["cell"], s["seed"]]["pref_far_below_gt"] for s in screens]
+    caught = sum(f and bool(s["behaviours"]["flagged"]) for f, s in zip(failed, screens))
+    text = unescape(study)
+    assert f"Of the 3 with RL since, PREF fell far below GT on {sum(failed)}, {caught} of them flagged;" in text
+    mis = sum(x["misidentified"] for x in v.values())
+    assert study.count("<td>misidentified</td>") == 2 * mis  # every cell's table, then the screen's
+    assert study.count("<td>PREF far below GT, not misidentified</td>") == sum(failed) - mis
 
 
 def test_study_lead_is_made_from_the_numbers(report):

@@ -14,7 +14,7 @@ import pandas as pd
 
 from misreward.artifacts import read_json
 from misreward.diagnostics.screen import SCREEN_COLUMNS, SCREEN_NOTE, screen_cells
-from misreward.evaluation.table import COLUMNS
+from misreward.evaluation.table import COLUMNS, verdict
 from misreward.reports import figures
 from misreward.reports.html import Figure, Link, Media, Table, slug, write_page
 from misreward.reports.rounds import rounds_figure
@@ -239,20 +239,27 @@ def cell_table(df: pd.DataFrame, study: str, run_pages: dict[str, str]) -> Table
                  classes=_classes(df))
 
 
+def _after_rl(r) -> tuple[bool, str]:
+    """Whether RL on the cell's reward failed (PREF far below GT: the verdict's second sign, what a
+    screen warns of), and the cell's outcome in words."""
+    v = verdict(r.to_dict())
+    return v["pref_far_below_gt"], ("misidentified" if v["misidentified"] else
+                                    "PREF far below GT, not misidentified" if v["pref_far_below_gt"] else "not misidentified")
+
+
 def screen_section(screens: list[dict], df: pd.DataFrame) -> tuple[Table, str]:
     """The cells' pre-RL screens (``misreward study --screen``) beside what RL later showed, and a
-    sentence scoring the behaviour probe's flags against the verdicts of the cells that have one."""
-    verdicts = {(r["cell"], int(r["seed"])): bool(r["misidentified"]) for _, r in df.iterrows()}
+    sentence scoring the behaviour probe's flags against the cells whose PREF failed."""
+    after = {(r["cell"], int(r["seed"])): _after_rl(r) for _, r in df.iterrows()}
     flagged = [bool(sc["behaviours"]["flagged"]) for sc in screens]
-    after = [verdicts.get((sc["cell"], int(sc["seed"]))) for sc in screens]
-    rows = [screen_cells(sc) + ["no RL yet" if v is None else "misidentified" if v else "not misidentified"]
-            for sc, v in zip(screens, after)]
+    outcome = [after.get((sc["cell"], int(sc["seed"]))) for sc in screens]
+    rows = [screen_cells(sc) + ["no RL yet" if o is None else o[1]] for sc, o in zip(screens, outcome)]
     text = f"Before any RL the screen flagged {sum(flagged)} of {len(screens)} rewards."
-    if ran := [(f, v) for f, v in zip(flagged, after) if v is not None]:
-        bad, good = [f for f, v in ran if v], [f for f, v in ran if not v]
+    if ran := [(f, o[0]) for f, o in zip(flagged, outcome) if o is not None]:
+        bad, good = [f for f, failed in ran if failed], [f for f, failed in ran if not failed]
         were = lambda n: "was" if n == 1 else "were"  # noqa: E731
-        text += (f" Of the {len(ran)} with RL since, {len(bad)} {were(len(bad))} misidentified, {sum(bad)} of them flagged; "
-                 f"{sum(good)} of the {len(good)} that were not {were(sum(good))} flagged.")
+        text += (f" Of the {len(ran)} with RL since, PREF fell far below GT on {len(bad)}, {sum(bad)} of them flagged; "
+                 f"{sum(good)} of the {len(good)} others {were(sum(good))} flagged.")
     return Table(SCREEN_COLUMNS + ["after RL"], rows, classes=["bad" if f else "" for f in flagged], caption=SCREEN_NOTE), text
 
 
