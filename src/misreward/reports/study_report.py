@@ -284,6 +284,8 @@ def render_study(out: Path, study: str, report_dir: Path, media: Media, run_page
                "failures": fails and Table(["cell", "error"], [[f["cell"] + (" (stale: not a current cell)" if f["stale"] else ""),
                                                                 f["error"]] for f in fails])}
     if screens := store.read_screens(out, study):
+        order = {c["key"]: i for i, c in enumerate(manifest.get("cells", []))}  # the study's own order, as its tables
+        screens.sort(key=lambda sc: (order.get(sc["cell"], len(order)), sc["seed"]))
         context["screen"], context["screen_sentence"] = screen_section(screens, df)
     if len(df):
         s = study_summary(df)
