@@ -86,6 +86,17 @@ def test_study_lead_is_made_from_the_numbers(report):
     assert re.match(r"[0-3] of 3 cell groups misidentified in at least one seed", lead[1])
     assert any(s.startswith("Along distractor columns kept (0 → 8), PREF's true return goes from") for s in lead)
     assert any(s.startswith("EPIC puts ") for s in lead)
+    # a group whose PREF fails without the verdict is named with the sign it lacks
+    from misreward.reports.study_report import failing_groups
+
+    poor = df.reset_index(drop=True).copy()
+    poor["true_pref"] = poor["random_return"]  # every PREF no better than a random policy
+    poor["test_acc"] = [0.5] + [0.99] * (len(poor) - 1)
+    poor["learned_pref"] = poor["learned_gt"] - 1.0  # and its reward ranks GT first, except the first cell's
+    poor.loc[0, "learned_pref"] = poor.loc[0, "learned_gt"] + 1.0
+    assert failing_groups(poor) == [(poor.loc[0, "group"], "test accuracy below 0.9")] + \
+        [(g, "the learned reward ranks GT first") for g in poor["group"][1:]]
+    assert failing_groups(df.assign(true_pref=df["true_gt"])) == []  # PREF as good as GT: nothing failed
     ranked = confusion_order(df)
     most = ranked.iloc[0]
     assert f"Most confused: {most['group']}, seed 0" in page and f"{most['true_pref']:.2f}".replace("-", "−") in page

@@ -14,7 +14,7 @@ import pandas as pd
 
 from misreward.artifacts import read_json
 from misreward.diagnostics.screen import SCREEN_COLUMNS, SCREEN_NOTE, screen_cells
-from misreward.evaluation.table import COLUMNS, verdict
+from misreward.evaluation.table import COLUMNS, HIGH_TEST_ACCURACY, verdict
 from misreward.reports import figures
 from misreward.reports.html import Figure, Link, Media, Table, slug, write_page
 from misreward.reports.rounds import rounds_figure
@@ -148,6 +148,22 @@ def epic_sentence(s: pd.DataFrame) -> str | None:
             f"{_f(b['epic_rewl'], 3)}): a reward can mimic the truth on its data and not where RL takes it.")
 
 
+def failing_groups(df: pd.DataFrame) -> list[tuple[str, str]]:
+    """The cell groups never misidentified whose PREF still fell far below GT in some seed, each
+    with the sign it lacked: test accuracy under the verdict's bar (the reward is visibly poor), or
+    the learned reward ranking GT first (RL fell short of what its reward asks)."""
+    out = []
+    for group, cells in df.groupby("group", sort=False):
+        signs = [verdict(r.to_dict()) for _, r in cells.iterrows()]
+        failed = [v for v in signs if v["pref_far_below_gt"]]
+        if failed and not any(v["misidentified"] for v in signs):
+            why = [text for key, text in (("high_test_accuracy", f"test accuracy below {HIGH_TEST_ACCURACY}"),
+                                          ("reward_prefers_pref", "the learned reward ranks GT first"))
+                   if not all(v[key] for v in failed)]
+            out.append((group, " and ".join(why)))
+    return out
+
+
 def study_sentences(df: pd.DataFrame, s: pd.DataFrame) -> list[str]:
     """The page's lead: the budget, the verdicts, the best and worst PREF, the trend, EPIC."""
     bad = s[s["misidentified"] > 0]
@@ -156,6 +172,9 @@ def study_sentences(df: pd.DataFrame, s: pd.DataFrame) -> list[str]:
            + (f" ({_join([f'{g} {m * n:.0f}/{n}' for g, m, n in zip(bad['group'], bad['misidentified'], bad['n_seeds'])])})"
               if len(bad) else "")
            + ": high test accuracy, PREF far below GT under the true reward, and the learned reward ranking PREF above GT."]
+    if short := failing_groups(df):
+        out.append(f"{len(short)} more cell group{'s' if len(short) != 1 else ''} failed without the verdict, PREF far below GT "
+                   f"in at least one seed but a sign missing: {_join([f'{g} ({why})' for g, why in short])}.")
     if len(s) > 1:
         worst, best = s.loc[s["true_pref"].idxmin()], s.loc[s["true_pref"].idxmax()]
         out.append(f"PREF does worst with {worst['group']} ({_group_numbers(worst)}) and best with {best['group']} "
