@@ -1,4 +1,5 @@
-"""Three costs inside a population SAC step, each measured side by side in one run:
+"""Three costs inside a population SAC step, and population PPO's Adam, each measured side by side
+in one run:
 
     python benchmarks/bench_population_update.py
 
@@ -6,6 +7,10 @@
   from a 10k-transition buffer and from a full 1M one, at K = 3 and 9;
 - ``PopulationSAC.update`` ([100, 100], batch 256) with torch's default Adam and with
   ``fused=True`` for its three optimisers (best of 6 rounds of 100 updates, rounds interleaved);
+- ``PopulationPPO.update`` (Feeding's sizes: 25-dim observations, 7 actions, [100, 100], batch
+  128) with ``fused=True`` Adam against ``foreach=True`` (ours), at K = 1 and 3, and whether member
+  0 of a short Feeding run (two rollouts of 64 x 4 steps, 3 epochs) ends bit for bit the same at
+  K = 1, 2 and 3 with each (fused Adam's rounding depends on the tensor's length, so on K);
 - with ``--pieces``: ``PopulationSAC.update`` resumed from trained Reacher members (three
   ``piece_NNN.pt`` of population SAC stages, e.g. ``misreward run --paper``'s
   ``stages/policies/*/pieces/piece_003.pt``), with and without ``flushed_denormals``: CPU ms per
@@ -25,7 +30,9 @@ import torch
 
 from common import machine
 from misreward import tasks
-from misreward.policy.population.common import generator
+from misreward.policy.population.common import Member, generator
+from misreward.policy.population.ppo import Population as PPOPopulation
+from misreward.policy.population.ppo import PopulationPPO, PPOSettings
 from misreward.policy.population.sac import PopulationSAC, ReplayBuffer, SACSettings
 from misreward.threads import flushed_denormals
 
@@ -67,6 +74,40 @@ def update_ms(k: int) -> dict[bool, float]:
                 a.update(batch, gens)
             best[fused] = min(best[fused], (time.perf_counter() - t) / 100 * 1e3)
     return best
+
+
+def ppo_adam(agent: PopulationPPO, fused: bool) -> PopulationPPO:
+    kind = {"fused": True} if fused else {"foreach": True}
+    agent.optimizers = {"policy": torch.optim.Adam(agent.parameters(), lr=5e-5, eps=1e-5, **kind)}
+    return agent
+
+
+def ppo_update_ms(k: int) -> dict[bool, float]:
+    g = torch.Generator().manual_seed(0)
+    batch = {"obs": torch.randn(k, 128, 25, generator=g), "action": torch.randn(k, 128, 7, generator=g),
+             "log_prob": torch.randn(k, 128, generator=g) - 9, "advantage": torch.randn(k, 128, generator=g),
+             "return": torch.randn(k, 128, generator=g)}
+    settings = PPOSettings.from_kwargs({"policy_kwargs": {"net_arch": [100, 100]}})
+    agents = {f: ppo_adam(PopulationPPO(list(range(k)), 25, 7, settings), f) for f in (False, True)}
+    best = {False: float("inf"), True: float("inf")}
+    for _ in range(6):
+        for fused, a in agents.items():
+            for _ in range(20):
+                a.update(batch)
+            t = time.perf_counter()
+            for _ in range(100):
+                a.update(batch)
+            best[fused] = min(best[fused], (time.perf_counter() - t) / 100 * 1e3)
+    return best
+
+
+def ppo_member_zero(k: int, fused: bool) -> dict[str, torch.Tensor]:
+    settings = PPOSettings.from_kwargs({"n_steps": 64, "batch_size": 128, "n_epochs": 3,
+                                        "policy_kwargs": {"net_arch": [100, 100]}})
+    population = PPOPopulation("feeding", settings, [Member(i) for i in range(k)], 4)
+    ppo_adam(population.agent, fused)
+    population.train(512)
+    return population.agent.member_state(0)
 
 
 def reacher_batches(k: int, obs_dim: int, n: int) -> list[dict[str, torch.Tensor]]:
@@ -130,3 +171,12 @@ if __name__ == "__main__":
     for k in (3, 9):
         u = update_ms(k)
         print(f"| {k} | {sampling_ms(k, 10_000):.3f} | {sampling_ms(k, 1_000_000):.3f} | {u[False]:.2f} | {u[True]:.2f} |")
+    print("\n| PPO, K | update, foreach Adam (ms) | update, fused Adam (ms) | fused / foreach |\n|---|---|---|---|")
+    for k in (1, 3):
+        u = ppo_update_ms(k)
+        print(f"| {k} | {u[False]:.2f} | {u[True]:.2f} | {u[True] / u[False]:.2f} |")
+    for fused in (False, True):
+        states = [ppo_member_zero(k, fused) for k in (1, 2, 3)]
+        gaps = [max((states[0][n] - s[n]).abs().max().item() for n in s) for s in states[1:]]
+        print(f"{'fused' if fused else 'foreach'} Adam: member 0 after 512 Feeding steps, largest |difference| "
+              f"from K = 1 at K = 2, 3: {gaps[0]:.3g}, {gaps[1]:.3g}")

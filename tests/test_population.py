@@ -44,7 +44,7 @@ def test_a_member_trains_as_it_would_alone_and_on_its_own_reward():
     together = Population("reacher", settings, [Member(0), Member(1), Member(2, seven, np.arange(3))], 2, 400)
     episodes = together.train(400)
     # Seed 1's weights, Adam moments and steps are its own, whoever else trains beside it.
-    assert torch.allclose(_actor(alone, 0), _actor(together, 1), atol=1e-6)
+    assert torch.equal(_actor(alone, 0), _actor(together, 1))
     assert not torch.allclose(_actor(together, 0), _actor(together, 1))
     rewards = together.buffer.data["reward"][:, :together.buffer.size]
     assert (rewards[2] == 7).all() and (rewards[:2] < 0).all()  # the learned reward vs Reacher's true one

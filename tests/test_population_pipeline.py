@@ -70,7 +70,7 @@ def test_a_member_of_a_run_is_the_policy_it_would_be_alone(population_run, tmp_p
     row = results["rows"][3]  # causal, seed 1: trained beside three other PREF policies
     alone = train_population([PolicyJob(tmp_path, "reacher", RL, 1, Path(row["stages"]["reward"]))])[0]
     assert alone.name == Path(row["stages"]["pref"]).name
-    assert torch.allclose(_weights(alone), _weights(Path(row["stages"]["pref"])), atol=1e-6)
+    assert torch.equal(_weights(alone), _weights(Path(row["stages"]["pref"])))
 
 
 def test_a_rerun_finds_every_member_cached(population_run):
@@ -84,10 +84,10 @@ def test_two_workers_train_the_same_members(population_run, tmp_path):
     again = pipeline.run(pipeline.preset("quick", **TINY), tmp_path, "pop", workers=2)
     assert {p.name for p in (tmp_path / "stages" / "policies").iterdir()} == \
         {p.name for p in (root / "stages" / "policies").iterdir()}
-    # Two populations of two instead of one of four: the same weights to float tolerance.
+    # Two populations of two instead of one of four: the same weights, bit for bit.
     assert {read_json(f"{r['stages']['pref']}/metrics.json")["population"] for r in again["rows"]} == {2}
     for a, b in zip(again["rows"], results["rows"]):
-        assert torch.allclose(_weights(Path(a["stages"]["pref"])), _weights(Path(b["stages"]["pref"])), atol=1e-5)
+        assert torch.equal(_weights(Path(a["stages"]["pref"])), _weights(Path(b["stages"]["pref"])))
 
 
 def test_the_expert_trains_in_a_population_of_its_own_so_its_data_can_start_early(tmp_path):

@@ -30,11 +30,25 @@ def test_a_member_trains_as_it_would_alone():
     together.train(100)
     assert alone.num_timesteps == together.num_timesteps == 128
     # Seed 1's weights, log std, Adam moments and step are its own, whoever trains beside it.
-    assert torch.allclose(_state(alone, 0), _state(together, 1), atol=1e-6)
+    assert torch.equal(_state(alone, 0), _state(together, 1))
     assert not torch.allclose(_state(together, 0), _state(together, 1), atol=1e-3)
     assert not torch.equal(together.agent.log_std[1], torch.zeros(7))  # it did train
     rewards = together.buffer.data["reward"]
     assert (rewards[:, 2] == 7).all() and (rewards[:, :2] != 7).all()  # no timeouts in 128 steps of Feeding
+
+
+def test_a_member_is_bit_identical_alone_and_in_populations_of_any_size():
+    # The paper's widths and minibatch: here a lone member's value head, a column-wise norm for
+    # gradient clipping and fused Adam each rounded differently from a population's.
+    settings = PPOSettings.from_kwargs({**TINY, "n_steps": 64, "batch_size": 128, "n_epochs": 3,
+                                        "policy_kwargs": {"net_arch": [100, 100]}})
+    states = []
+    for k in (1, 2, 3):
+        population = Population("feeding", settings, [Member(i) for i in range(k)], 4)
+        population.train(512)  # two rollouts of 64 x 4
+        states.append(population.agent.member_state(0))
+    for other in states[1:]:
+        assert states[0].keys() == other.keys() and all(torch.equal(states[0][n], other[n]) for n in other)
 
 
 def test_timeouts_are_bootstrapped_with_the_final_value_and_logged_returns_are_true_ones():

@@ -41,7 +41,13 @@ class BatchedMLP(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = torch.baddbmm(b, x, w)
+            if w.shape[0] == 1 and w.shape[2] == 1:
+                # A lone member's one-output layer (a value head) would take torch's matrix-vector
+                # path, whose rounding differs from the batched one: computed as a pair of which it
+                # keeps the first, a member is bit-identical alone and in any population.
+                x = torch.baddbmm(b.expand(2, -1, -1), x.expand(2, -1, -1), w.expand(2, -1, -1))[:1]
+            else:
+                x = torch.baddbmm(b, x, w)
             if i < last:  # in place: baddbmm's backward does not need its output
                 x = x.relu_() if self.activation == "relu" else x.tanh_()
         return x
@@ -63,7 +69,8 @@ def clip_grad_norm_per_member(params: Sequence[torch.Tensor], max_norm: float) -
     clipping one member never depends on another's gradients. Returns the norms (M,)."""
     grads = [p.grad for p in params if p.grad is not None]
     m = grads[0].shape[0]
-    norms = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g.reshape(m, -1), dim=1) for g in grads]), dim=0)
+    # (M, tensors), reduced along its contiguous rows: a column reduction's order depends on M
+    norms = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g.reshape(m, -1), dim=1) for g in grads], 1), dim=1)
     scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)  # torch's formula
     for g in grads:
         g.mul_(scale.view(m, *[1] * (g.dim() - 1)))

@@ -85,8 +85,9 @@ class PopulationPPO(PopulationAgent):
         self.actor = BatchedMLP([obs_dim, *pi, act_dim], gens, "tanh", gains=[root2] * len(pi) + [0.01])
         self.critic = BatchedMLP([obs_dim, *vf, 1], gens, "tanh", gains=[root2] * len(vf) + [1.0])
         self.log_std = torch.nn.Parameter(torch.full((self.k, act_dim), settings.log_std_init))
-        # fused: one kernel for all tensors (Adam is elementwise either way, so still K independent Adams)
-        self.optimizers = {"policy": torch.optim.Adam(self.parameters(), lr=settings.learning_rate, eps=1e-5, fused=True)}
+        # Adam is elementwise, so still K independent Adams. foreach, not fused: fused Adam rounds a
+        # tensor's last partial SIMD vector differently, so a member's numbers would depend on K.
+        self.optimizers = {"policy": torch.optim.Adam(self.parameters(), lr=settings.learning_rate, eps=1e-5, foreach=True)}
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.critic(obs)[..., 0]
