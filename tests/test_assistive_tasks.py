@@ -186,3 +186,16 @@ def test_scripted_experts_reach_the_success_thresholds():
     assert scripted.evaluate("feeding", 4, seed=10)["success"] == 1.0
     itch = scripted.evaluate("itch_scratching", 6, seed=10)
     assert itch["success"] >= 0.8 and itch["mean_return"] > 50
+
+
+def test_spoon_press_pushes_into_the_person_in_every_episode_and_feeds_no_one():
+    # The neck does not move with the head, so the press holds whatever the episode's head pose.
+    from misreward.diagnostics.behaviours import rollout_behaviour
+    from misreward.tasks.behaviours import get
+
+    spec = tasks.get("feeding")
+    traj = rollout_behaviour(spec, get("feeding")["spoon_press"], episodes=3, seed=0)
+    cols = list(spec.columns)
+    force = traj.features[:, :, cols.index("spoon_force_on_human")].sum(1)
+    assert (force > 1000).all() and traj.features[:, :, cols.index("foods_in_mouth")].sum() == 0
+    assert not traj.success.any() and (traj.rewards.sum(1) < -100).all()

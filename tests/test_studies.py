@@ -170,7 +170,7 @@ def test_noise_and_table1_studies_in_one_store(root):
     assert t1_stages["pref"] == d_full["pref"]
 
 
-def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys, tmp_path):
+def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys, tmp_path, monkeypatch):
     study_file = root / "screened.json"
     study_file.write_text(json.dumps({"name": "screened", "seeds": 1, "base": TINY_JSON,
                                       "factors": {"feature_set": ["full"], "teacher": ["oracle", "mistakes:eps=0.3"]}}))
@@ -213,6 +213,14 @@ def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys, 
     fewer = run_study(str(study_file), root, workers=0, screen=True, diagnostics={"probe_episodes": 1})
     assert len(fewer.finished) == 2 and not fewer.skipped  # other options: screened again, not reused
     assert {s["options"]["probe_episodes"] for s in fewer.screens.values()} == {1}
+    from misreward.tasks.behaviours import BEHAVIOURS
+
+    task = cells[0].cfg.task
+    monkeypatch.setitem(BEHAVIOURS, task, {**BEHAVIOURS[task], "random_again": BEHAVIOURS[task]["random"]})
+    grown = run_study(str(study_file), root, workers=0, screen=True, diagnostics={"probe_episodes": 1})
+    assert len(grown.finished) == 2  # the behaviour table gained one: screened again
+    assert all(grown.screens[k]["behaviours"]["n"] == fewer.screens[k]["behaviours"]["n"] + 1 and
+               "random_again" in grown.screens[k]["options"]["behaviours"] for k in grown.screens)
     assert cli.main(["study", str(study_file), "--screen", "--plan", "--out", str(root)]) == 2
     assert "--plan prices the RL" in capsys.readouterr().err
 

@@ -141,6 +141,14 @@ def screen_options(diagnostics: dict) -> dict:
     return {**defaults, **{k: v for k, v in diagnostics.items() if k in SCREEN_OPTIONS}}
 
 
+def recorded_screen_options(options: dict, task: str) -> dict:
+    """What a screen records: its options and the names of the task's scripted behaviours, so a
+    screen is run again when the behaviour table it probed with has changed."""
+    from misreward.tasks.behaviours import BEHAVIOURS
+
+    return {**options, "behaviours": sorted(BEHAVIOURS.get(task, {}))}
+
+
 def _screen_job(cell_dict: dict, out: str, options: dict) -> dict:
     from misreward import tasks
     from misreward.diagnostics.screen import screen_reward
@@ -152,7 +160,7 @@ def _screen_job(cell_dict: dict, out: str, options: dict) -> dict:
     screen = screen_reward(g.nodes[branch.reward].directory(stages), g.nodes[branch.dataset].directory(stages),
                            tasks.get(cell.cfg.task), expert, **options)
     screen = {"cell": cell.key, "group": cell.group, "factors": cell.factors, "seed": cell.seed, "task": cell.cfg.task,
-              "options": options, **screen}
+              "options": recorded_screen_options(options, cell.cfg.task), **screen}
     store.write_screen(out, cell.study, cell.key, screen)
     return screen
 
@@ -381,7 +389,8 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
                                                           "factors": c.factors, "seed": c.seed} for c in cells]})
     result = StudyResult(study.name, [c.key for c in cells])
     options = screen_options(diag or {})
-    done = (lambda c: (store.read_screen(out, study.name, c.key) or {}).get("options") == options) if screen else \
+    done = (lambda c: (store.read_screen(out, study.name, c.key) or {}).get("options") ==
+            recorded_screen_options(options, c.cfg.task)) if screen else \
         (lambda c: store.is_finished(out, study.name, c.key))
     todo = []
     for c in cells:

@@ -143,6 +143,8 @@ FEEDING = {
     "spoon_behind_head": Behaviour("spoon held level beside and behind the head", _scripted(scripted.SpoonAt, [0.12, 0.2, 0.05])),
     "spill": Behaviour("spoon tipped on its side (the food falls out) and held in front of the mouth",
                        _scripted(scripted.SpoonAt, [-0.08, 0, -0.01], z_axis=(0, 1, 0))),
+    "spoon_press": Behaviour("spoon pressed into the person's neck, below and beside the mouth (contact force)",
+                             _scripted(scripted.SpoonPress, [-0.03, 0.035, 0.01])),
 }
 
 ITCH_SCRATCHING = {

@@ -31,6 +31,18 @@ class SpoonAt:
         return spoon_to(env, env.mouth + self.offset, self.z_axis)
 
 
+class SpoonPress:
+    """Press the spoon into the person's neck (``offset`` from its centre, inside the surface). The
+    body does not move, only the head does, so the press is the same in every episode; held at an
+    offset from the mouth instead it presses in some episodes and hangs in the air in others."""
+
+    def __init__(self, offset):
+        self.offset = np.asarray(offset, np.float64)
+
+    def __call__(self, env: AssistiveEnv, t: int) -> np.ndarray:
+        return spoon_to(env, env.data.geom_xpos[env.model.geom("human_neck").id] + self.offset)
+
+
 def surface_normal(env):
     """(limb axis, outward normal at the target) of the limb the itch is on."""
     p0, p1, _ = env.limb_axis(env.limb)
