@@ -279,3 +279,27 @@ def test_killed_sweep_reruns_only_the_unfinished_cells(tmp_path):
     assert {p.name: p.stat().st_mtime_ns for p in results.glob("*.parquet") if p.name in mtimes} == mtimes
     df = load_results(out, "kill")
     assert len(df) == 4 and sorted(df["seed"]) == [0, 0, 1, 1] and df["cell"].is_unique
+
+
+def test_a_population_starts_on_a_slot_its_wave_leaves_idle_only_in_groups_as_large_as_waiting_gives():
+    from misreward.studies.runner import _early_populations, shared_nodes
+
+    cells = build_cells(get_study("complex"), preset="paper-population", task="itch_scratching", seeds=1,
+                        overrides={"feature_set": ["causal", "causal_scratched"]})
+    nodes = shared_nodes(cells)
+    (expert,) = [k for k, n in nodes.items() if n.role == "expert"]
+    prefs = {n.deps[0]: k for k, n in nodes.items() if n.role == "PREF"}  # reward -> its PREF
+    first, second = prefs
+    upstream = {k for k, n in nodes.items() if n.role not in ("PREF", "reward")}
+    keys = lambda groups: [[n.key for n in g] for g in groups]  # noqa: E731
+    # One reward trained, the other still training on one of two slots: its PREF starts now, alone,
+    # as the two populations of two slots would hold one policy each.
+    assert keys(_early_populations(nodes, upstream | {first}, set(), free=1, slots=2)) == [[prefs[first]]]
+    # On one slot the two would train together, so the first waits for the second.
+    assert _early_populations(nodes, upstream | {first}, set(), free=1, slots=1) == []
+    assert keys(_early_populations(nodes, upstream | {first, second}, set(), 1, 1)) == [[prefs[first], prefs[second]]]
+    # Nothing starts without a free slot or twice; a PREF waits for an untrained policy upstream
+    # (the expert, whose rollouts are its data), and that policy is the one to start.
+    assert _early_populations(nodes, upstream | {first}, set(), free=0, slots=2) == []
+    assert _early_populations(nodes, upstream | {first}, {prefs[first]}, free=1, slots=2) == []
+    assert keys(_early_populations(nodes, (upstream - {expert}) | {first}, set(), free=1, slots=2)) == [[expert]]

@@ -85,12 +85,16 @@ def screen_nodes(cells: list[Cell]) -> dict[str, Node]:
 
 def _build(nodes: dict[str, Node], out: Path, runner, slots: int, study: str, stream, beats: Path | None) -> None:
     """Build stages wave by wave (``pipeline.run.next_wave``), each stage by one job, so that no two
-    cells race to build one. Failures are only logged: a stage that reads a failed one is left to
-    the cells, which rebuild what they need and report their own failure."""
+    cells race to build one. Population policies wait for the wave before them so that they train
+    together, except where that wave leaves a slot idle: then ready ones start on it, in groups as
+    large as the whole level's would be (``_early_populations``). Failures are only logged: a stage
+    that reads a failed one is left to the cells, which rebuild what they need and report their own
+    failure."""
     stages = out / "stages"
     dirs = {key: node.directory(stages) for key, node in nodes.items() if is_done(node.directory(stages))}
     failed: set[str] = set()
-    while wave := next_wave(nodes, set(dirs), failed):
+    started: set[str] = set()  # population policies started early, beside the wave before theirs
+    while wave := next_wave(nodes, set(dirs) | started, failed):
         if is_population(wave[0]):
             groups = split([policy_job(n, stages, dirs) for n in wave], slots)
             jobs = [Job(f"population {i}", _population_job, (group, str(out)), is_cell=False) for i, group in enumerate(groups)]
@@ -99,18 +103,63 @@ def _build(nodes: dict[str, Node], out: Path, runner, slots: int, study: str, st
             jobs = [Job(n.key, _node_job, (n, str(out), {d: dirs[d] for d in n.deps}), is_cell=False) for n in wave]
             phase = "shared " + ", ".join(dict.fromkeys(n.role for n in wave))
         p = Progress(study, len(jobs), stream, beats=beats)
+        outstanding, in_wave = [len(jobs)], {n.key for n in wave}
 
-        def done_fn(job, res, p=p):
+        def top_up(p=p, outstanding=outstanding, in_wave=in_wave) -> list[Job]:
+            outstanding[0] -= 1
+            groups = _early_populations(nodes, set(dirs), started | failed | in_wave, slots - outstanding[0], slots)
+            early = [Job(f"early population of {group[0].key}", _population_job,
+                         ([policy_job(node, stages, dirs) for node in group], str(out)), is_cell=False) for group in groups]
+            for group, job in zip(groups, early):
+                started.update(node.key for node in group)
+                print(f"[{study}] {job.name} starts now on an idle slot: "
+                      f"{len(group)} polic{'y' if len(group) == 1 else 'ies'}", file=stream, flush=True)
+            p.total += len(early)
+            outstanding[0] += len(early)
+            return early
+
+        def done_fn(job, res, p=p, top_up=top_up):
             p.done += 1
             dirs.update({k: Path(v) for k, v in res.items()})
+            return top_up()
 
-        def fail_fn(job, p=p):
+        def fail_fn(job, p=p, top_up=top_up):
             p.failed += 1
             log.warning("shared stage %s failed: %s", job.name, job.error)
+            return top_up()
 
         runner(jobs, p, phase, done_fn, fail_fn)
         p.show(phase)
         failed.update(n.key for n in wave if n.key not in dirs)  # the failed jobs' stages
+        failed.update(k for k in started if k not in dirs)  # early populations' failed policies
+
+
+def _early_populations(nodes: dict[str, Node], built: set[str], taken: set[str], free: int,
+                       slots: int) -> list[list[Node]]:
+    """Populations to start on ``free`` idle slots: the population policies whose inputs are built,
+    in groups of the size that the ``slots`` populations of their level would have (so starting
+    early never makes a population smaller than waiting would), and a smaller last group only once
+    no other policy of the level can still become ready. A policy's level: the unbuilt population
+    policies with no unbuilt population policy upstream."""
+    waits: dict[str, bool] = {}
+
+    def upstream_unbuilt(key: str) -> bool:  # an unbuilt population policy among key's inputs, transitively
+        if key not in waits:
+            waits[key] = any(d in nodes and ((is_population(nodes[d]) and d not in built) or upstream_unbuilt(d))
+                             for d in nodes[key].deps)
+        return waits[key]
+
+    if free <= 0:
+        return []
+    level = [n for k, n in nodes.items() if is_population(n) and k not in built and k not in taken and not upstream_unbuilt(k)]
+    ready = [n for n in level if all(d in built for d in n.deps)]
+    if not ready:
+        return []
+    size = -(-len(level) // slots)
+    chunks = [ready[i:i + size] for i in range(0, len(ready), size)]
+    if chunks and len(chunks[-1]) < size and len(ready) < len(level):
+        chunks.pop()
+    return chunks[:free]
 
 
 def _cell_job(cell_dict: dict, out: str, diagnostics: dict | None) -> dict:
@@ -259,7 +308,10 @@ class Progress:
 
 
 def _run_inprocess(jobs: list[Job], progress: Progress, phase: str, on_done, on_fail) -> None:
-    for job in jobs:
+    """Run ``jobs`` one after another; ``on_done`` and ``on_fail`` may return more jobs to run."""
+    pending = list(jobs)
+    while pending:
+        job = pending.pop(0)
         while True:
             job.attempts += 1
             progress.running = 1
@@ -275,10 +327,10 @@ def _run_inprocess(jobs: list[Job], progress: Progress, phase: str, on_done, on_
                     log.warning("%s failed (%s); retrying", job.name, job.error)
                     continue
                 progress.running = 0
-                on_fail(job)
+                pending.extend(on_fail(job) or [])
                 break
             progress.running = 0
-            on_done(job, result)
+            pending.extend(on_done(job, result) or [])
             break
 
 
@@ -300,6 +352,8 @@ def _beating(beats: str | None, fn, *args):
 
 def _run_ray(jobs: list[Job], progress: Progress, phase: str, on_done, on_fail, cpus: float,
              max_in_flight: int | None) -> None:
+    """Run ``jobs`` on Ray, at most ``max_in_flight`` at once; ``on_done`` and ``on_fail`` may
+    return more jobs to run."""
     import ray
 
     pending, in_flight = list(jobs), {}
@@ -333,10 +387,10 @@ def _run_ray(jobs: list[Job], progress: Progress, phase: str, on_done, on_fail, 
                     submit(job)
                 else:
                     progress.running = len(in_flight)
-                    on_fail(job)
+                    pending.extend(on_fail(job) or [])
                 continue
             progress.running = len(in_flight)
-            on_done(job, result)
+            pending.extend(on_done(job, result) or [])
 
 
 def init_ray(address: str | None = None, num_cpus: int | None = None):

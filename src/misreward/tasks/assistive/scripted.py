@@ -33,8 +33,8 @@ class SpoonAt:
 
 class SpoonPress:
     """Press the spoon into the person's neck (``offset`` from its centre, inside the surface). The
-    body does not move, only the head does, so the press is the same in every episode; held at an
-    offset from the mouth instead it presses in some episodes and hangs in the air in others."""
+    neck does not move, only the head does, so it presses in every episode; held at an offset from
+    the mouth instead it presses in some episodes and hangs in the air in others."""
 
     def __init__(self, offset):
         self.offset = np.asarray(offset, np.float64)
