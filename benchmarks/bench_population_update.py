@@ -64,15 +64,21 @@ def update_ms(k: int) -> dict[bool, float]:
              "action": torch.rand(k, 256, 2, generator=g) * 2 - 1, "reward": torch.rand(k, 256, generator=g),
              "done": torch.zeros(k, 256)}
     gens = [generator(i, 0, 1) for i in range(k)]
-    agents, best = {f: agent(k, f) for f in (False, True)}, {False: float("inf"), True: float("inf")}
+    return best_ms({f: agent(k, f) for f in (False, True)}, lambda a: a.update(batch, gens))
+
+
+def best_ms(agents: dict, step) -> dict:
+    """ms per ``step(agent)`` for each agent: the best of 6 rounds of 100 (after 20 warm-up steps),
+    rounds interleaved so that load changes hit every agent alike."""
+    best = {key: float("inf") for key in agents}
     for _ in range(6):
-        for fused, a in agents.items():
+        for key, a in agents.items():
             for _ in range(20):
-                a.update(batch, gens)
+                step(a)
             t = time.perf_counter()
             for _ in range(100):
-                a.update(batch, gens)
-            best[fused] = min(best[fused], (time.perf_counter() - t) / 100 * 1e3)
+                step(a)
+            best[key] = min(best[key], (time.perf_counter() - t) / 100 * 1e3)
     return best
 
 
@@ -89,16 +95,7 @@ def ppo_update_ms(k: int) -> dict[bool, float]:
              "return": torch.randn(k, 128, generator=g)}
     settings = PPOSettings.from_kwargs({"policy_kwargs": {"net_arch": [100, 100]}})
     agents = {f: ppo_adam(PopulationPPO(list(range(k)), 25, 7, settings), f) for f in (False, True)}
-    best = {False: float("inf"), True: float("inf")}
-    for _ in range(6):
-        for fused, a in agents.items():
-            for _ in range(20):
-                a.update(batch)
-            t = time.perf_counter()
-            for _ in range(100):
-                a.update(batch)
-            best[fused] = min(best[fused], (time.perf_counter() - t) / 100 * 1e3)
-    return best
+    return best_ms(agents, lambda a: a.update(batch))
 
 
 def ppo_member_zero(k: int, fused: bool) -> dict[str, torch.Tensor]:

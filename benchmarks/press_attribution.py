@@ -22,8 +22,7 @@ from misreward.tasks.behaviours import get
 
 
 def steps(traj: Trajectories, cols) -> np.ndarray:
-    live = np.arange(traj.features.shape[1])[None] < traj.lengths[:, None]
-    return traj.features[live][:, cols].astype(np.float32)
+    return traj.features[traj.mask][:, cols].astype(np.float32)
 
 
 def main(reward_dir: str, pref_eval: str, gt_eval: str) -> None:

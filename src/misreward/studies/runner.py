@@ -94,29 +94,28 @@ def _build(nodes: dict[str, Node], out: Path, runner, slots: int, study: str, st
     dirs = {key: node.directory(stages) for key, node in nodes.items() if is_done(node.directory(stages))}
     failed: set[str] = set()
     started: set[str] = set()  # population policies started early, beside the wave before theirs
+    population = lambda name, group: Job(name, _population_job, (group, str(out)), is_cell=False)  # noqa: E731
     while wave := next_wave(nodes, set(dirs) | started, failed):
         if is_population(wave[0]):
             groups = split([policy_job(n, stages, dirs) for n in wave], slots)
-            jobs = [Job(f"population {i}", _population_job, (group, str(out)), is_cell=False) for i, group in enumerate(groups)]
+            jobs = [population(f"population {i}", group) for i, group in enumerate(groups)]
             phase = "populations"
         else:
             jobs = [Job(n.key, _node_job, (n, str(out), {d: dirs[d] for d in n.deps}), is_cell=False) for n in wave]
             phase = "shared " + ", ".join(dict.fromkeys(n.role for n in wave))
         p = Progress(study, len(jobs), stream, beats=beats)
-        outstanding, in_wave = [len(jobs)], {n.key for n in wave}
+        in_wave = {n.key for n in wave}
 
-        def top_up(p=p, outstanding=outstanding, in_wave=in_wave) -> list[Job]:
-            outstanding[0] -= 1
-            groups = _early_populations(nodes, set(dirs), started | failed | in_wave, slots - outstanding[0], slots)
-            early = [Job(f"early population of {group[0].key}", _population_job,
-                         ([policy_job(node, stages, dirs) for node in group], str(out)), is_cell=False) for group in groups]
-            for group, job in zip(groups, early):
+        def top_up(p=p, in_wave=in_wave) -> list[Job]:
+            """After a job of the wave ends: populations for the slots that jobs not yet ended leave idle."""
+            idle = slots - (p.total - p.done - p.failed)
+            groups = _early_populations(nodes, set(dirs), started | failed | in_wave, idle, slots)
+            for group in groups:
                 started.update(node.key for node in group)
-                print(f"[{study}] {job.name} starts now on an idle slot: "
+                print(f"[{study}] early population of {group[0].key} starts now on an idle slot: "
                       f"{len(group)} polic{'y' if len(group) == 1 else 'ies'}", file=stream, flush=True)
-            p.total += len(early)
-            outstanding[0] += len(early)
-            return early
+            p.total += len(groups)
+            return [population(f"early population of {g[0].key}", [policy_job(n, stages, dirs) for n in g]) for g in groups]
 
         def done_fn(job, res, p=p, top_up=top_up):
             p.done += 1
