@@ -84,8 +84,9 @@ def test_two_workers_train_the_same_members(population_run, tmp_path):
     again = pipeline.run(pipeline.preset("quick", **TINY), tmp_path, "pop", workers=2)
     assert {p.name for p in (tmp_path / "stages" / "policies").iterdir()} == \
         {p.name for p in (root / "stages" / "policies").iterdir()}
-    # Two populations of two instead of one of four: the same weights, bit for bit.
-    assert {read_json(f"{r['stages']['pref']}/metrics.json")["population"] for r in again["rows"]} == {2}
+    # Smaller populations than the one of four (how small depends on which reward ends first, as
+    # an idle worker starts the PREF policies of the rewards already built): the same weights.
+    assert max(read_json(f"{r['stages']['pref']}/metrics.json")["population"] for r in again["rows"]) < 4
     for a, b in zip(again["rows"], results["rows"]):
         assert torch.equal(_weights(Path(a["stages"]["pref"])), _weights(Path(b["stages"]["pref"])))
 

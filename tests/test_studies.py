@@ -39,7 +39,7 @@ def root(tmp_path_factory):
 # -- definitions --------------------------------------------------------------------------------
 def test_builtin_studies_have_the_papers_cells():
     counts = {name: len(build_cells(s, "quick")) for name, s in STUDIES.items()}
-    assert counts == {"table1": 9, "distractors": 2 * 2 + 9, "capacity": 2 * 6, "noise": 2 * 5, "partial": 2, "complex": 2,
+    assert counts == {"table1": 9, "distractors": 2 * 2 + 9, "capacity": 2 * 6, "noise": 2 * 5, "partial": 2, "complex": 4,
                       "datagen": 2 * 2, "klpenalty": 5, "iterative": 2 * 2}
     assert len(build_cells(STUDIES["noise"], "paper")) == 30  # the paper preset's three seeds
     assert len(build_cells(STUDIES["table1"], "quick", task="reacher", seeds=2)) == 3 * 2
@@ -54,7 +54,8 @@ def test_builtin_studies_have_the_papers_cells():
     cap = {c.cfg.reward.hidden for c in build_cells(STUDIES["capacity"], "quick")}
     assert () in cap and (256, 256, 256, 256) in cap
     assert {c.cfg.task for c in build_cells(STUDIES["partial"], "quick")} == {"feeding"}
-    assert {c.cfg.feature_sets[0] for c in build_cells(STUDIES["complex"], "quick")} == {"causal", "causal_scratched"}
+    assert [c.cfg.feature_sets[0] for c in build_cells(STUDIES["complex"], "quick")] == \
+        ["full", "causal", "causal_scratched", "full_scratched"]
     # settings change every cell's budget and keep each task's own algorithm (SAC for Reacher, PPO for the assistive tasks)
     budget = build_cells(STUDIES["table1"], "paper", seeds=1, settings={"rl": {"steps": 120_000}})
     assert {(c.cfg.task, c.cfg.rl.algo, c.cfg.rl.steps) for c in budget} == {
@@ -230,7 +231,7 @@ def test_partial_and_complex_studies_run_on_the_assistive_tasks(tmp_path):
     small = tiny(size=4, n_val=2, n_test=2, eval_episodes=1, epsilons=(0.0, 1.0), expert=RLConfig("sac", 1100),
                  rl=RLConfig("sac", 1100))
     for name, task, sets in (("partial", "feeding", {"causal", "partial"}), ("complex", "itch_scratching", {"causal", "causal_scratched"})):
-        res = run_study(name, tmp_path, base=small, workers=0, diagnostics=False)
+        res = run_study(name, tmp_path, base=small, workers=0, diagnostics=False, overrides={"feature_set": sorted(sets)})
         assert res.ok, res.failed
         df = load_results(tmp_path, name)
         assert set(df["feature_set"]) == sets and set(df["task"]) == {task}
@@ -282,7 +283,8 @@ def test_killed_sweep_reruns_only_the_unfinished_cells(tmp_path):
 
 
 def test_a_population_starts_on_a_slot_its_wave_leaves_idle_only_in_groups_as_large_as_waiting_gives():
-    from misreward.studies.runner import _early_populations, shared_nodes
+    from misreward.pipeline.run import early_populations
+    from misreward.studies.runner import shared_nodes
 
     cells = build_cells(get_study("complex"), preset="paper-population", task="itch_scratching", seeds=1,
                         overrides={"feature_set": ["causal", "causal_scratched"]})
@@ -294,12 +296,28 @@ def test_a_population_starts_on_a_slot_its_wave_leaves_idle_only_in_groups_as_la
     keys = lambda groups: [[n.key for n in g] for g in groups]  # noqa: E731
     # One reward trained, the other still training on one of two slots: its PREF starts now, alone,
     # as the two populations of two slots would hold one policy each.
-    assert keys(_early_populations(nodes, upstream | {first}, set(), free=1, slots=2)) == [[prefs[first]]]
+    assert keys(early_populations(nodes, upstream | {first}, set(), free=1, slots=2)) == [[prefs[first]]]
     # On one slot the two would train together, so the first waits for the second.
-    assert _early_populations(nodes, upstream | {first}, set(), free=1, slots=1) == []
-    assert keys(_early_populations(nodes, upstream | {first, second}, set(), 1, 1)) == [[prefs[first], prefs[second]]]
+    assert early_populations(nodes, upstream | {first}, set(), free=1, slots=1) == []
+    assert keys(early_populations(nodes, upstream | {first, second}, set(), 1, 1)) == [[prefs[first], prefs[second]]]
     # Nothing starts without a free slot or twice; a PREF waits for an untrained policy upstream
     # (the expert, whose rollouts are its data), and that policy is the one to start.
-    assert _early_populations(nodes, upstream | {first}, set(), free=0, slots=2) == []
-    assert _early_populations(nodes, upstream | {first}, {prefs[first]}, free=1, slots=2) == []
-    assert keys(_early_populations(nodes, (upstream - {expert}) | {first}, set(), free=1, slots=2)) == [[expert]]
+    assert early_populations(nodes, upstream | {first}, set(), free=0, slots=2) == []
+    assert early_populations(nodes, upstream | {first}, {prefs[first]}, free=1, slots=2) == []
+    assert keys(early_populations(nodes, (upstream - {expert}) | {first}, set(), free=1, slots=2)) == [[expert]]
+
+
+def test_an_early_population_shares_one_task_and_rl_config():
+    from misreward.pipeline.run import early_populations
+    from misreward.studies.definitions import Block, Study
+    from misreward.studies.runner import shared_nodes
+
+    study = Study("mix", "two RL budgets", [Block({"rl.steps": [600, 900]})])
+    nodes = shared_nodes(build_cells(study, preset="demo-population", seeds=1))
+    pending = {k for k, n in nodes.items() if n.role in ("PREF", "GT")}
+    # Six ready policies (GT and a full and a causal PREF per budget) on one slot: one population
+    # per budget, never one of all six, which train_population would refuse.
+    groups = early_populations(nodes, set(nodes) - pending, set(), free=2, slots=1)
+    assert sorted(len(g) for g in groups) == [3, 3]
+    assert all(len({n.config["rl"].steps for n in g}) == 1 for g in groups)
+    assert len(early_populations(nodes, set(nodes) - pending, set(), free=1, slots=1)) == 1

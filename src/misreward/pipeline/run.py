@@ -4,8 +4,9 @@ A stage builds once all its inputs are built (in one process, in waves of ready 
 of the population backend wait until nothing else is ready or building, and then every ready one
 trains at once, grouped into populations by task and RL config (``policy.population.groups``):
 the expert with the GT policies that share its RL, later every PREF policy with the GT policies
-not yet trained. A stage's result does not depend on its wave or its population, only on its
-config.
+not yet trained. With several workers, a worker that other stages leave idle starts ready
+policies early, in groups as large as waiting would give (``early_populations``). A stage's
+result does not depend on its wave or its population, only on its config.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from misreward.pipeline.config import PipelineConfig, check_run
 from misreward.pipeline.graph import Branch, Graph, Node, graph
 from misreward.pipeline.online import history_entry
 from misreward.policy.kl_penalty import PenalizedReward
-from misreward.policy.population.groups import split, train_groups
+from misreward.policy.population.groups import MAX_MEMBERS, population_key, split, train_groups
 from misreward.policy.population.stages import PolicyJob, train_population
 from misreward.progress import worker_pool
 from misreward.reward.discriminator import Discriminator
@@ -44,6 +45,38 @@ def next_wave(nodes: dict[str, Node], built: set[str], failed: set[str] = frozen
     that reads a failed one is never ready."""
     ready = [n for k, n in nodes.items() if k not in built and k not in failed and all(d in built for d in n.deps)]
     return [n for n in ready if not is_population(n)] or ready
+
+
+def early_populations(nodes: dict[str, Node], built: set[str], taken: set[str], free: int,
+                       slots: int) -> list[list[Node]]:
+    """Populations to start on ``free`` idle slots: the population policies whose inputs are built,
+    per task and RL config (what one population shares), in groups of the size that the ``slots``
+    populations of their level would have (so starting early never makes a population smaller than
+    waiting would), and a smaller last group only once no other policy of the level can still
+    become ready. A policy's level: the unbuilt population policies with no unbuilt population
+    policy upstream, ``taken`` ones (training, failed) included."""
+    waits: dict[str, bool] = {}
+
+    def upstream_unbuilt(key: str) -> bool:  # an unbuilt population policy among key's inputs, transitively
+        if key not in waits:
+            waits[key] = any(d in nodes and ((is_population(nodes[d]) and d not in built) or upstream_unbuilt(d))
+                             for d in nodes[key].deps)
+        return waits[key]
+
+    if free <= 0:
+        return []
+    levels: dict[str, list[Node]] = {}
+    for k, n in nodes.items():
+        if is_population(n) and k not in built and not upstream_unbuilt(k):
+            levels.setdefault(population_key(n.config["task"], n.config["rl"]), []).append(n)
+    chunks = []
+    for level in levels.values():  # the taken ones count, so a level's group size stays while they train
+        size = min(-(-len(level) // slots), MAX_MEMBERS)
+        left = [n for n in level if n.key not in taken]
+        ready = [n for n in left if all(d in built for d in n.deps)]
+        chunks += [ready[i:i + size] for i in range(0, len(ready), size)
+                   if i + size <= len(ready) or len(ready) == len(left)]
+    return chunks[:free]
 
 
 def policy_job(node: Node, stages: Path, dirs: dict[str, Path]) -> PolicyJob:
@@ -75,7 +108,8 @@ def execute(nodes: dict[str, Node], stages: Path, workers: int = 1) -> dict[str,
 
     ``workers`` > 1 builds stages in that many processes (spawned, one torch thread each) as soon
     as their inputs exist, so a core freed by one population builds the next stages while another
-    population still trains (the expert's data and rewards beside the other GT policies)."""
+    population still trains (the expert's data and rewards beside the other GT policies), and a
+    core that the last rewards leave idle trains the PREF policies of the rewards already built."""
     dirs: dict[str, Path] = {}
     if workers == 1:
         while wave := next_wave(nodes, set(dirs)):
@@ -96,11 +130,16 @@ def execute(nodes: dict[str, Node], stages: Path, workers: int = 1) -> dict[str,
             others = [n for n in ready if not is_population(n)]
             for node in others:
                 running[pool.submit(_run_node, node, str(stages), dirs)] = [node]
-            # Population policies wait until nothing else is ready or building, to train together.
-            population = [n for n in ready if is_population(n)]
-            if population and all(is_population(group[0]) for group in running.values()):
+            # Population policies train together: on an idle machine every ready one at once; beside
+            # running stages only on the workers those leave idle, in groups as large as waiting gives.
+            if population := [n for n in ready if is_population(n)]:
+                if running:
+                    early = early_populations(nodes, set(dirs), started, workers - len(running), workers)
+                    groups = [[policy_job(n, stages, dirs) for n in group] for group in early]
+                else:
+                    groups = population_groups(population, nodes, stages, dirs, workers)
                 by_dir = {n.directory(stages): n for n in population}
-                for group in population_groups(population, nodes, stages, dirs, workers):
+                for group in groups:
                     running[pool.submit(train_population, group)] = [by_dir[job.directory] for job in group]
             if not running:
                 return dirs

@@ -25,7 +25,7 @@ from misreward.evaluation.rows import CellRow, RunRow
 from misreward.evaluation.table import verdict
 from misreward.pipeline.config import PipelineConfig
 from misreward.pipeline.graph import Node, graph
-from misreward.pipeline.run import is_population, next_wave, policy_job
+from misreward.pipeline.run import early_populations, is_population, next_wave, policy_job
 from misreward.policy.population.groups import split
 from misreward.policy.population.stages import PolicyJob, train_population
 from misreward.progress import PROGRESS_DIR_ENV, describe, duration, heartbeats
@@ -87,7 +87,7 @@ def _build(nodes: dict[str, Node], out: Path, runner, slots: int, study: str, st
     """Build stages wave by wave (``pipeline.run.next_wave``), each stage by one job, so that no two
     cells race to build one. Population policies wait for the wave before them so that they train
     together, except where that wave leaves a slot idle: then ready ones start on it, in groups as
-    large as the whole level's would be (``_early_populations``). Failures are only logged: a stage
+    large as the whole level's would be (``pipeline.run.early_populations``). Failures are only logged: a stage
     that reads a failed one is left to the cells, which rebuild what they need and report their own
     failure."""
     stages = out / "stages"
@@ -109,7 +109,7 @@ def _build(nodes: dict[str, Node], out: Path, runner, slots: int, study: str, st
         def top_up(p=p, in_wave=in_wave) -> list[Job]:
             """After a job of the wave ends: populations for the slots that jobs not yet ended leave idle."""
             idle = slots - (p.total - p.done - p.failed)
-            groups = _early_populations(nodes, set(dirs), started | failed | in_wave, idle, slots)
+            groups = early_populations(nodes, set(dirs), started | failed | in_wave, idle, slots)
             for group in groups:
                 started.update(node.key for node in group)
                 print(f"[{study}] early population of {group[0].key} starts now on an idle slot: "
@@ -131,34 +131,6 @@ def _build(nodes: dict[str, Node], out: Path, runner, slots: int, study: str, st
         p.show(phase)
         failed.update(n.key for n in wave if n.key not in dirs)  # the failed jobs' stages
         failed.update(k for k in started if k not in dirs)  # early populations' failed policies
-
-
-def _early_populations(nodes: dict[str, Node], built: set[str], taken: set[str], free: int,
-                       slots: int) -> list[list[Node]]:
-    """Populations to start on ``free`` idle slots: the population policies whose inputs are built,
-    in groups of the size that the ``slots`` populations of their level would have (so starting
-    early never makes a population smaller than waiting would), and a smaller last group only once
-    no other policy of the level can still become ready. A policy's level: the unbuilt population
-    policies with no unbuilt population policy upstream."""
-    waits: dict[str, bool] = {}
-
-    def upstream_unbuilt(key: str) -> bool:  # an unbuilt population policy among key's inputs, transitively
-        if key not in waits:
-            waits[key] = any(d in nodes and ((is_population(nodes[d]) and d not in built) or upstream_unbuilt(d))
-                             for d in nodes[key].deps)
-        return waits[key]
-
-    if free <= 0:
-        return []
-    level = [n for k, n in nodes.items() if is_population(n) and k not in built and k not in taken and not upstream_unbuilt(k)]
-    ready = [n for n in level if all(d in built for d in n.deps)]
-    if not ready:
-        return []
-    size = -(-len(level) // slots)
-    chunks = [ready[i:i + size] for i in range(0, len(ready), size)]
-    if chunks and len(chunks[-1]) < size and len(ready) < len(level):
-        chunks.pop()
-    return chunks[:free]
 
 
 def _cell_job(cell_dict: dict, out: str, diagnostics: dict | None) -> dict:

@@ -21,8 +21,9 @@ from misreward.progress import worker_pool
 MAX_MEMBERS = 9
 
 
-def _key(job: PolicyJob) -> str:
-    return json.dumps([job.task, to_jsonable(job.rl.resolved().record())], sort_keys=True)
+def population_key(task: str, rl) -> str:
+    """What the members of one population share: the task and the resolved RL record."""
+    return json.dumps([task, to_jsonable(rl.resolved().record())], sort_keys=True)
 
 
 def split(jobs: list[PolicyJob], workers: int = 1, max_members: int = MAX_MEMBERS) -> list[list[PolicyJob]]:
@@ -34,7 +35,7 @@ def split(jobs: list[PolicyJob], workers: int = 1, max_members: int = MAX_MEMBER
     buckets: dict[str, list[PolicyJob]] = {}
     for job in {job.directory: job for job in jobs}.values():
         if not is_done(job.directory):
-            buckets.setdefault(_key(job), []).append(job)
+            buckets.setdefault(population_key(job.task, job.rl), []).append(job)
     groups = []
     for bucket in buckets.values():
         n = -(-len(bucket) // max_members)
