@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -39,7 +40,7 @@ def root(tmp_path_factory):
 # -- definitions --------------------------------------------------------------------------------
 def test_builtin_studies_have_the_papers_cells():
     counts = {name: len(build_cells(s, "quick")) for name, s in STUDIES.items()}
-    assert counts == {"table1": 9, "distractors": 2 * 2 + 9, "capacity": 2 * 6, "noise": 2 * 5, "partial": 2, "complex": 4,
+    assert counts == {"table1": 9, "distractors": 2 * 2 + 9, "capacity": 2 * 6, "noise": 2 * 5, "partial": 2, "complex": 4 + 2 + 2,
                       "datagen": 2 * 2, "klpenalty": 5, "iterative": 2 * 2}
     assert len(build_cells(STUDIES["noise"], "paper")) == 30  # the paper preset's three seeds
     assert len(build_cells(STUDIES["table1"], "quick", task="reacher", seeds=2)) == 3 * 2
@@ -54,8 +55,12 @@ def test_builtin_studies_have_the_papers_cells():
     cap = {c.cfg.reward.hidden for c in build_cells(STUDIES["capacity"], "quick")}
     assert () in cap and (256, 256, 256, 256) in cap
     assert {c.cfg.task for c in build_cells(STUDIES["partial"], "quick")} == {"feeding"}
-    assert [c.cfg.feature_sets[0] for c in build_cells(STUDIES["complex"], "quick")] == \
-        ["full", "causal", "causal_scratched", "full_scratched"]
+    complex_cells = build_cells(STUDIES["complex"], "paper")
+    assert sorted(c.cfg.feature_sets[0] for c in complex_cells if c.block == "features") == \
+        sorted(["full", "causal", "causal_scratched", "full_scratched"] * 3)
+    # Fig. 7a-b: without `scratched`, smaller data and larger rewards than the L, 128x64 cell
+    assert {(c.cfg.feature_sets[0], c.cfg.size, c.cfg.reward.hidden) for c in complex_cells if c.block != "features"} == {
+        ("causal", "S", (128, 64)), ("causal", "M", (128, 64)), ("causal", "L", (256,) * 3), ("causal", "L", (256,) * 4)}
     # settings change every cell's budget and keep each task's own algorithm (SAC for Reacher, PPO for the assistive tasks)
     budget = build_cells(STUDIES["table1"], "paper", seeds=1, settings={"rl": {"steps": 120_000}})
     assert {(c.cfg.task, c.cfg.rl.algo, c.cfg.rl.steps) for c in budget} == {
@@ -231,7 +236,9 @@ def test_partial_and_complex_studies_run_on_the_assistive_tasks(tmp_path):
     small = tiny(size=4, n_val=2, n_test=2, eval_episodes=1, epsilons=(0.0, 1.0), expert=RLConfig("sac", 1100),
                  rl=RLConfig("sac", 1100))
     for name, task, sets in (("partial", "feeding", {"causal", "partial"}), ("complex", "itch_scratching", {"causal", "causal_scratched"})):
-        res = run_study(name, tmp_path, base=small, workers=0, diagnostics=False, overrides={"feature_set": sorted(sets)})
+        study = get_study(name)
+        res = run_study(replace(study, blocks=study.blocks[:1]), tmp_path, base=small, workers=0, diagnostics=False,
+                        overrides={"feature_set": sorted(sets)})
         assert res.ok, res.failed
         df = load_results(tmp_path, name)
         assert set(df["feature_set"]) == sets and set(df["task"]) == {task}
@@ -286,7 +293,8 @@ def test_a_population_starts_on_a_slot_its_wave_leaves_idle_only_in_groups_as_la
     from misreward.pipeline.run import early_populations
     from misreward.studies.runner import shared_nodes
 
-    cells = build_cells(get_study("complex"), preset="paper-population", task="itch_scratching", seeds=1,
+    features = replace(get_study("complex"), blocks=get_study("complex").blocks[:1])
+    cells = build_cells(features, preset="paper-population", task="itch_scratching", seeds=1,
                         overrides={"feature_set": ["causal", "causal_scratched"]})
     nodes = shared_nodes(cells)
     (expert,) = [k for k, n in nodes.items() if n.role == "expert"]

@@ -144,9 +144,12 @@ STUDIES: dict[str, Study] = {s.name: s for s in [
           [Block({"feature_set": ["full", "causal"], "teacher": NOISE_TEACHERS})], figure="noise"),
     Study("partial", "Feeding with all causal features vs the food features hidden (Fig. 6).",
           [Block({"feature_set": ["causal", "partial"]})], task="feeding"),
-    Study("complex", "Itch Scratching without and with the 'scratched' indicator, with and without "
-          "distractors (Fig. 7, App. Table 13).",
-          [Block({"feature_set": ["full", "causal", "causal_scratched", "full_scratched"]})], task="itch_scratching"),
+    Study("complex", "Itch Scratching without and with the 'scratched' indicator, with and without distractors; "
+          "without it, more data (S, M against L) and more reward capacity do not help (Fig. 7, App. Table 13).",
+          [Block({"feature_set": ["full", "causal", "causal_scratched", "full_scratched"]}, "features"),
+           Block({"size": ["S", "M"], "feature_set": ["causal"]}, "data"),
+           Block({"hidden": ["256x256x256", "256x256x256x256"], "feature_set": ["causal"]}, "capacity")],
+          task="itch_scratching"),
     Study("datagen", "Noise injection vs RL checkpoints (T-REX style) as the source of the preference "
           "trajectories, with and without distractors (Appendix: data generation).",
           [Block({"data_source": ["noise", "checkpoints"], "feature_set": ["full", "causal"]})],
