@@ -19,6 +19,7 @@ from misreward.reward.train import RewardConfig
 from misreward.studies import (STUDIES, bootstrap_ci, build_cells, get_study, iqm, load_results, load_study_file, run_study,
                                summarize, summary)
 from misreward.studies import store
+from misreward.studies.definitions import select_blocks
 from misreward.pipeline.plan import plan_configs
 
 TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=4, expert=RLConfig("sac", 1500), rl=RLConfig("sac", 1500),
@@ -56,6 +57,8 @@ def test_builtin_studies_have_the_papers_cells():
     assert () in cap and (256, 256, 256, 256) in cap
     assert {c.cfg.task for c in build_cells(STUDIES["partial"], "quick")} == {"feeding"}
     complex_cells = build_cells(STUDIES["complex"], "paper")
+    assert [c.key for c in complex_cells if c.block == "features"] == \
+        [c.key for c in build_cells(select_blocks(STUDIES["complex"], ["features"]), "paper")]  # --block features
     assert sorted(c.cfg.feature_sets[0] for c in complex_cells if c.block == "features") == \
         sorted(["full", "causal", "causal_scratched", "full_scratched"] * 3)
     # Fig. 7a-b: without `scratched`, smaller data and larger rewards than the L, 128x64 cell
@@ -87,6 +90,9 @@ def test_bad_studies_fail_with_one_line(tmp_path):
         build_cells(STUDIES["noise"], settings={"expert": {"steps": 0}})
     with pytest.raises(MisrewardError, match="does not cross rl_steps"):  # not silently ignored
         build_cells(STUDIES["table1"], "paper", task="reacher", overrides={"rl_steps": [120000]})
+    assert cli.main(["study", "complex", "--block", "feature", "--plan", "--out", str(tmp_path)]) == 2
+    with pytest.raises(MisrewardError, match="has no block 'bars'; its blocks: none with a label"):
+        select_blocks(STUDIES["table1"], ["bars"])
 
 
 def test_bootstrap_and_iqm():

@@ -7,9 +7,10 @@
 """
 
 from misreward.studies.aggregate import bootstrap_ci, iqm, summarize
-from misreward.studies.definitions import STUDIES, Block, Cell, Study, build_cells, get_study, load_study_file, study_names
+from misreward.studies.definitions import (STUDIES, Block, Cell, Study, build_cells, get_study, load_study_file,
+                                           select_blocks, study_names)
 from misreward.studies.runner import StudyResult, run_study
 from misreward.studies.store import load_results, summary
 
 __all__ = ["STUDIES", "Block", "Cell", "Study", "StudyResult", "bootstrap_ci", "build_cells", "get_study", "iqm",
-           "load_results", "load_study_file", "run_study", "study_names", "summarize", "summary"]
+           "load_results", "load_study_file", "run_study", "select_blocks", "study_names", "summarize", "summary"]

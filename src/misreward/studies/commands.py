@@ -118,7 +118,7 @@ def parse_factor(text: str) -> tuple[str, list]:
 
 
 def _study(args) -> int:
-    from misreward.studies.definitions import STUDIES
+    from misreward.studies.definitions import STUDIES, get_study, select_blocks
     from misreward.studies.runner import run_study
 
     if args.name == "list":
@@ -133,17 +133,18 @@ def _study(args) -> int:
     settings.update(parse_assignment(a) for a in args.set or [])
     check(not (args.plan and args.screen), "--plan prices the RL of a study, and --screen trains none beyond the expert: "
                                            "drop one of them")
+    study = get_study(args.name)
+    study = select_blocks(study, args.block) if args.block else study
     if args.plan:
         from misreward.studies import store
-        from misreward.studies.definitions import build_cells, get_study
+        from misreward.studies.definitions import build_cells
 
-        study = get_study(args.name)
         cells = build_cells(study, args.preset, args.task, args.seeds, overrides=overrides, settings=settings)
         todo = [c.cfg for c in cells if not store.is_finished(args.out, study.name, c.key)]
         print_plan(f"study {study.name}: {len(cells)} cells, {len(cells) - len(todo)} finished before, {len(todo)} to run",
                    Path(args.out) / "stages", todo, workers=args.workers or os.cpu_count() or 1)
         return 0
-    result = run_study(args.name, args.out, preset=args.preset, task=args.task, seeds=args.seeds, overrides=overrides,
+    result = run_study(study, args.out, preset=args.preset, task=args.task, seeds=args.seeds, overrides=overrides,
                        workers=args.workers, address=args.address, cpus_per_cell=args.cpus_per_cell,
                        diagnostics=not args.no_diagnostics, settings=settings, screen=args.screen)
     if args.screen:
@@ -171,6 +172,8 @@ def add_study_command(sub) -> None:
     p.add_argument("--address", help="Ray cluster address to join (default: start a local one)")
     p.add_argument("--cpus-per-cell", type=float, default=1, help="CPUs Ray reserves per cell")
     p.add_argument("--workers", type=int, help="max cells in flight; 0 runs the cells in this process without Ray")
+    p.add_argument("--block", action="append", metavar="LABEL",
+                   help="run only the study's blocks of this label (repeatable), e.g. complex --block features")
     p.add_argument("--factor", action="append", metavar="NAME=V1,V2",
                    help="replace a factor's values wherever the study crosses it (repeatable), e.g. size=S,M")
     p.add_argument("--no-diagnostics", action="store_true", help="skip EPIC / KL / saliency per cell")

@@ -179,6 +179,16 @@ def get_study(name: str) -> Study:
     raise MisrewardError(f"unknown study {name!r}; use one of {', '.join(STUDIES)} or a JSON study file")
 
 
+def select_blocks(study: Study, labels: list[str]) -> Study:
+    """The study with only the blocks of these labels (``--block``); its cells and results keep
+    the study's name, so they are the whole study's cells of those blocks."""
+    known = [b.label for b in study.blocks if b.label]
+    unknown = [label for label in labels if label not in known]
+    check(not unknown, f"study {study.name} has no block {', '.join(map(repr, unknown))}; its blocks: "
+          f"{', '.join(known) or 'none with a label (run it whole)'}")
+    return replace(study, blocks=[b for b in study.blocks if b.label in labels])
+
+
 _FILE_KEYS = {"name", "description", "task", "seeds", "preset", "base", "factors", "blocks", "figure"}
 
 
