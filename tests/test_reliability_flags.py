@@ -26,7 +26,7 @@ TEXT_CASES = {
             "--teacher": (["nope", "mistakes:eps=2"], "teacher"), "--hidden": (["0", "a,b"], "hidden"),
             "--data-source": (["nope"], "data source"), "--out": (["FILE"], "Not a directory"),
             "--set": (["rl.stepz=1", "size.x=1"], "setting")},
-    "study": {"--task": (["nope"], "unknown task"), "--factor": (["junk", "size="], "--factor"),
+    "study": {"--task": (["nope"], "unknown task"), "--factor": (["junk", "size="], "--factor"), "--block": (["nope"], "no block"),
               "--set": (["rl.stepz=1", "size.x=1"], "setting"),
               "--out": (["FILE"], "Not a directory")},
     "reward train": {"--features": (["MISSING", "DIR"], "features file"), "--rewards": (["MISSING"], "rewards file"),
