@@ -71,7 +71,7 @@ def test_builtin_studies_have_the_papers_cells():
     assert {c.cfg.expert.steps for c in budget if c.cfg.task == "reacher"} == {1_000_000}
 
 
-def test_bad_studies_fail_with_one_line(tmp_path):
+def test_bad_studies_fail_with_one_line(tmp_path, capsys):
     with pytest.raises(MisrewardError, match="unknown study 'nope'"):
         get_study("nope")
     cases = {"notjson.json": "{oops", "list.json": "[1]", "factor.json": json.dumps({"factors": {"colour": ["red"]}}),
@@ -91,6 +91,9 @@ def test_bad_studies_fail_with_one_line(tmp_path):
     with pytest.raises(MisrewardError, match="does not cross rl_steps"):  # not silently ignored
         build_cells(STUDIES["table1"], "paper", task="reacher", overrides={"rl_steps": [120000]})
     assert cli.main(["study", "complex", "--block", "feature", "--plan", "--out", str(tmp_path)]) == 2
+    capsys.readouterr()
+    assert cli.main(["study", "list"]) == 0  # where a user finds the labels --block takes
+    assert "Blocks (--block): features, data, capacity." in capsys.readouterr().out
     with pytest.raises(MisrewardError, match="has no block 'bars'; its blocks: none with a label"):
         select_blocks(STUDIES["table1"], ["bars"])
 

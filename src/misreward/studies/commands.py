@@ -123,7 +123,8 @@ def _study(args) -> int:
 
     if args.name == "list":
         for name, study in STUDIES.items():
-            print(f"{name:12s} {study.description}")
+            labels = [b.label for b in study.blocks if b.label]
+            print(f"{name:12s} {study.description}" + (f" Blocks (--block): {', '.join(labels)}." if labels else ""))
         return 0
     overrides = dict(parse_factor(f) for f in args.factor or [])
     if args.seeds is not None and args.seeds < 1:

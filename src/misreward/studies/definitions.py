@@ -144,8 +144,8 @@ STUDIES: dict[str, Study] = {s.name: s for s in [
           [Block({"feature_set": ["full", "causal"], "teacher": NOISE_TEACHERS})], figure="noise"),
     Study("partial", "Feeding with all causal features vs the food features hidden (Fig. 6).",
           [Block({"feature_set": ["causal", "partial"]})], task="feeding"),
-    Study("complex", "Itch Scratching without and with the 'scratched' indicator, with and without distractors; "
-          "without it, more data (S, M against L) and more reward capacity do not help (Fig. 7, App. Table 13).",
+    Study("complex", "Itch Scratching with and without the 'scratched' indicator and the distractors, and without "
+          "'scratched' at sizes S and M and with larger rewards (Fig. 7, App. Table 13).",
           [Block({"feature_set": ["full", "causal", "causal_scratched", "full_scratched"]}, "features"),
            Block({"size": ["S", "M"], "feature_set": ["causal"]}, "data"),
            Block({"hidden": ["256x256x256", "256x256x256x256"], "feature_set": ["causal"]}, "capacity")],
