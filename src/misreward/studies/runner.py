@@ -87,9 +87,9 @@ def _build(nodes: dict[str, Node], out: Path, runner, slots: int, study: str, st
     """Build stages wave by wave (``pipeline.run.next_wave``), each stage by one job, so that no two
     cells race to build one. Population policies wait for the wave before them so that they train
     together, except where that wave leaves a slot idle: then ready ones start on it, in groups as
-    large as the whole level's would be (``pipeline.run.early_populations``). Failures are only logged: a stage
-    that reads a failed one is left to the cells, which rebuild what they need and report their own
-    failure."""
+    large as the whole level's would be (``pipeline.run.early_populations``). Failures are only
+    logged: a stage that reads a failed one is left to the cells, which rebuild what they need and
+    report their own failure."""
     stages = out / "stages"
     dirs = {key: node.directory(stages) for key, node in nodes.items() if is_done(node.directory(stages))}
     failed: set[str] = set()
