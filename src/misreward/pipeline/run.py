@@ -51,10 +51,11 @@ def early_populations(nodes: dict[str, Node], built: set[str], taken: set[str], 
                        slots: int) -> list[list[Node]]:
     """Populations to start on ``free`` idle slots: the population policies whose inputs are built,
     per task and RL config (what one population shares), in groups of the size that the ``slots``
-    populations of their level would have (so starting early never makes a population smaller than
-    waiting would), and a smaller last group only once no other policy of the level can still
-    become ready. A policy's level: the unbuilt population policies with no unbuilt population
-    policy upstream, ``taken`` ones (training, failed) included."""
+    populations of their whole level would have, and a smaller last group only once no other
+    policy of the level can still become ready. A policy's level: the unbuilt population policies
+    with no unbuilt population policy upstream, ``taken`` ones (training, failed) included, so that
+    the size holds while the level's first groups train (6 policies on 2 slots start as 3 and 3,
+    not 3, 2 and 1). Results never depend on the grouping, only the time does."""
     waits: dict[str, bool] = {}
 
     def upstream_unbuilt(key: str) -> bool:  # an unbuilt population policy among key's inputs, transitively
