@@ -324,6 +324,19 @@ def test_a_population_starts_on_a_slot_its_wave_leaves_idle_only_in_groups_as_la
     assert keys(early_populations(nodes, (upstream - {expert}) | {first}, set(), free=1, slots=2)) == [[expert]]
 
 
+def test_early_groups_keep_their_size_while_the_levels_first_group_trains():
+    from misreward.pipeline.run import early_populations
+    from misreward.studies.runner import shared_nodes
+
+    nodes = shared_nodes(build_cells(get_study("partial"), preset="demo-population", seeds=3))
+    prefs = [k for k, n in nodes.items() if n.role == "PREF"]
+    built = set(nodes) - set(prefs)
+    assert len(prefs) == 6
+    (first,) = early_populations(nodes, built, set(), free=1, slots=2)
+    (second,) = early_populations(nodes, built, {n.key for n in first}, free=1, slots=2)
+    # 6 PREF policies on 2 slots: 3 and 3, as waiting would split them, not 3, 2 and 1.
+    assert [len(first), len(second)] == [3, 3] and {n.key for n in first + second} == set(prefs)
+
 def test_an_early_population_shares_one_task_and_rl_config():
     from misreward.pipeline.run import early_populations
     from misreward.studies.definitions import Block, Study
