@@ -1,0 +1,98 @@
+"""Measurement: what each Reacher expert puts in the preferences. For an expert preset, its ε = 0
+block of the size-L dataset (the expert's own rollouts): true return split into its distance and
+torque parts, the median final distance and success; then the shape of the `causal` per-pair
+reward learned from that dataset (reward seeds 0-2): how much the last 5 cm pay, how much torque
+0.2 on both joints costs, and their ratio, beside the true reward's 0.05, 0.08 and 0.63.
+
+    python benchmarks/expert_block.py ROOT PRESET [PRESET ...]
+
+ROOT is a results root (stages are built or reused under ROOT/stages through the pipeline's own
+graph, so a root that `misreward run --paper` filled is reused); PRESET is a Reacher preset whose
+expert is measured (demo, paper, paper-sb3, ...). Only the expert, the datasets and the `causal`
+rewards are built, never PREF or GT. Add `--expert-steps N` to shorten an expert's training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import machine  # noqa: E402
+from reward_shapes import shape  # noqa: E402
+
+from misreward import tasks  # noqa: E402
+from misreward.data.trajectories import Trajectories  # noqa: E402
+from misreward.pipeline.config import preset  # noqa: E402
+from misreward.pipeline.graph import graph  # noqa: E402
+
+ROLES = ("expert", "dataset", "reward")
+LAST_CM, TORQUE = 0.05, 0.2  # the probe's distance and per-joint torque (benchmarks/reward_shapes.py)
+
+
+def build(root: Path, name: str, expert_steps: int | None) -> tuple[list[Path], list[str]]:
+    """The preset's expert, size-L datasets (seeds 0-2) and `causal` per-pair rewards, built or
+    reused; returns the dataset directories and the reward stage names."""
+    overrides = {"size": "L", "seeds": (0, 1, 2), "feature_sets": ("causal",)}
+    if expert_steps:
+        overrides["expert.steps"] = expert_steps
+    g = graph(preset(name, reward_recipe="paper", **overrides))
+    stages, dirs = root / "stages", {}
+    for level in g.levels():
+        for node in level:
+            if node.role in ROLES and all(d in dirs for d in node.deps):
+                dirs[node.key] = node.run(stages, dirs)
+    datasets = [dirs[g.datasets[s]] for s in sorted(g.datasets)]
+    rewards = [dirs[k].name for k, n in g.nodes.items() if n.role == "reward"]
+    return datasets, rewards
+
+
+def expert_block(datasets: list[Path]) -> dict:
+    """The ε = 0 trajectories of all splits of the datasets, true return by part."""
+    spec = tasks.get("reacher")
+    diff, torque = spec.resolve("fingertip_minus_target")[:2], spec.resolve("torque")
+    parts = [Trajectories.load(d / f"{s}.npz") for d in datasets for s in ("train", "val", "test")]
+    t = Trajectories.concatenate(parts)
+    t = t.subset(np.flatnonzero(t.source == 0))
+    mask = t.mask
+    dist = np.linalg.norm(t.features[:, :, diff], axis=2)
+    last = t.lengths - 1
+    return {"n": len(t), "total": float(t.returns().mean()),
+            "distance": float(-(dist * mask).sum(1).mean()),
+            "torque": float(-((t.features[:, :, torque] ** 2).sum(2) * mask).sum(1).mean()),
+            "final_distance": float(np.median(dist[np.arange(len(t)), last])), "success": float(t.success.mean())}
+
+
+def trade_off(stages: Path, reward: str) -> tuple[float, float]:
+    from reward_shapes import DISTANCES, TORQUES
+    by_distance, by_torque = shape(stages, reward)
+    pays = by_distance[DISTANCES.index(0.0)] - by_distance[DISTANCES.index(LAST_CM)]
+    costs = by_torque[TORQUES.index(0.0)] - by_torque[TORQUES.index(TORQUE)]
+    return pays, costs
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("root", type=Path)
+    p.add_argument("presets", nargs="+")
+    p.add_argument("--expert-steps", type=int)
+    args = p.parse_args()
+    print(machine())
+    true_pays, true_costs = LAST_CM, 2 * TORQUE ** 2
+    print(f"true reward: last 5 cm pay {true_pays:.3f}, torque 0.2 costs {true_costs:.3f}, gain : cost {true_pays / true_costs:.2f}")
+    for name in args.presets:
+        datasets, rewards = build(args.root, name, args.expert_steps)
+        b = expert_block(datasets)
+        print(f"{name}: ε = 0 block of {b['n']} trajectories: total {b['total']:.2f} = distance {b['distance']:.2f} "
+              f"+ torque {b['torque']:.2f}; final distance (median) {b['final_distance']:.3f}; success {b['success']:.2f}")
+        for seed, reward in enumerate(rewards):
+            pays, costs = trade_off(args.root / "stages", reward)
+            print(f"  causal reward seed {seed} ({reward}): last 5 cm pay {pays:.3f}, torque 0.2 costs {costs:.3f}, "
+                  f"gain : cost {pays / costs if costs else float('nan'):.2f}")
+
+
+if __name__ == "__main__":
+    main()
