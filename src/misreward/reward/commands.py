@@ -29,10 +29,10 @@ def add_reward_options(p, flags: tuple[str, ...] | None = None) -> None:
     options = {
         "--hidden": dict(help=f"hidden layer sizes, e.g. 128,64; 'linear' for none (default {','.join(map(str, d.hidden))})"),
         "--lr": dict(type=float, help=f"reward learning rate (default {d.lr:g})"),
-        "--weight-decay": dict(type=float, help=f"default {d.weight_decay:g}"),
+        "--weight-decay": dict(type=float, help=f"reward optimiser's weight decay (default {d.weight_decay:g})"),
         "--batch-pairs": dict(type=int, help=f"pairs per reward-learning step (1: the paper's per-pair SGD; default {d.batch_pairs})"),
-        "--max-epochs": dict(type=int, help=f"default {d.max_epochs}"),
-        "--patience": dict(type=int, help=f"default {d.patience}"),
+        "--max-epochs": dict(type=int, help=f"most epochs of reward training (default {d.max_epochs})"),
+        "--patience": dict(type=int, help=f"epochs without a better validation loss before early stopping (default {d.patience})"),
         "--no-normalize": dict(action="store_true", help="do not standardise the reward model's inputs"),
         "--sampler": dict(choices=SAMPLERS, help="a step trains on random pairs, or on all pairs among random trajectories "
                                                  "(several times faster)"),
@@ -91,17 +91,17 @@ def add_commands(sub) -> None:
     p = sub.add_parser("reward", help="train or score a reward model on NumPy arrays")
     rsub = p.add_subparsers(dest="reward_command", required=True)
     t = rsub.add_parser("train", help="learn a reward from all pairs of (N, T, D) features and (N, T) true rewards")
-    t.add_argument("--features", type=Path, required=True)
-    t.add_argument("--rewards", type=Path, required=True)
-    t.add_argument("--out", type=Path, required=True)
-    t.add_argument("--val-frac", type=float, default=0.1)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--features", type=Path, required=True, help="(N, T, D) .npy of per-step features of N trajectories")
+    t.add_argument("--rewards", type=Path, required=True, help="(N, T) .npy of per-step true rewards (zeros on padding)")
+    t.add_argument("--out", type=Path, required=True, help="model directory to write (model and metrics)")
+    t.add_argument("--val-frac", type=float, default=0.1, help="fraction of trajectories held out for validation (default 0.1)")
+    t.add_argument("--seed", type=int, default=0, help="seed of the split, the teacher and the training (default 0)")
     t.add_argument("--feature-names", type=Path, help="text file, one feature name per line")
     t.add_argument("--teacher", default="oracle", help="teacher spec labelling the pairs (default oracle)")
     add_reward_options(t)
     t.set_defaults(func=_train)
     e = rsub.add_parser("eval", help="preference accuracy of a saved model on all pairs of another dataset")
-    e.add_argument("--model", type=Path, required=True)
-    e.add_argument("--features", type=Path, required=True)
-    e.add_argument("--rewards", type=Path, required=True)
+    e.add_argument("--model", type=Path, required=True, help="a model directory from 'misreward reward train' (or a rewards stage)")
+    e.add_argument("--features", type=Path, required=True, help="(N, T, D) .npy of per-step features, the columns the model was trained on")
+    e.add_argument("--rewards", type=Path, required=True, help="(N, T) .npy of per-step true rewards that label the pairs")
     e.set_defaults(func=_eval)

@@ -69,7 +69,8 @@ def _run(args) -> None:
 
 
 def add_run_options(p, preset: str) -> None:
-    p.add_argument("--preset", default=preset, choices=pipeline.preset_names())
+    p.add_argument("--preset", default=preset, choices=pipeline.preset_names(),
+                   help=f"the settings to start from (default {preset}); the flags below override them")
     p.add_argument("--paper", action="store_const", const="paper", dest="preset", help="shorthand for --preset paper")
     p.add_argument("--reward-recipe", choices=sorted(recipes.REWARD_RECIPES),
                    help="how the reward is trained: ours (minibatches, standardised inputs) or paper (one Adam step per pair, "
@@ -80,15 +81,16 @@ def add_run_options(p, preset: str) -> None:
                         "(population where its fidelity check holds: SAC)")
     p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages are cached here)")
     p.add_argument("--name", help="run name (default: the preset's)")
-    p.add_argument("--task")
+    p.add_argument("--task", help="a task name (misreward tasks) or 'package.module:SPEC' (default reacher)")
     p.add_argument("--features", help="comma-separated feature sets, e.g. full,causal")
     p.add_argument("--size", help="S, M, L or a number of training trajectories")
     p.add_argument("--seeds", type=int, help="number of seeds (0..K-1)")
-    p.add_argument("--teacher")
+    p.add_argument("--teacher", help="teacher spec labelling the pairs, e.g. stochastic:beta=1 or myopic:gamma=0.99 "
+                                     "(default oracle)")
     p.add_argument("--algo", choices=["ppo", "sac"], help="RL algorithm for the expert, PREF and GT")
     p.add_argument("--rl-steps", type=int, help="RL steps for PREF and GT")
-    p.add_argument("--expert-steps", type=int)
-    p.add_argument("--eval-episodes", type=int)
+    p.add_argument("--expert-steps", type=int, help="RL steps for the expert, whose rollouts make the preference data")
+    p.add_argument("--eval-episodes", type=int, help="evaluation episodes per policy")
     add_reward_options(p, ("--hidden", "--lr", "--weight-decay", "--batch-pairs", "--no-normalize"))  # more: --set reward.NAME=V
     p.add_argument("--data-source", help="preference trajectories: noise (ε-greedy expert, default) or checkpoints "
                                          "(the expert's RL checkpoints, T-REX)")
@@ -168,7 +170,8 @@ def add_study_command(sub) -> None:
     p.add_argument("name", help="a study name, 'list', or a JSON study file")
     p.add_argument("--task", help="the task (default: the study's; table1: reacher, feeding and itch_scratching)")
     p.add_argument("--seeds", type=int, help="number of seeds (0..K-1; default: the preset's)")
-    p.add_argument("--preset", default="quick", choices=pipeline.preset_names())
+    p.add_argument("--preset", default="quick", choices=pipeline.preset_names(),
+                   help="the settings every cell starts from before the study's factors (default quick)")
     p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages cached in OUT/stages, rows in OUT/results)")
     p.add_argument("--address", help="Ray cluster address to join (default: start a local one)")
     p.add_argument("--cpus-per-cell", type=float, default=1, help="CPUs Ray reserves per cell")

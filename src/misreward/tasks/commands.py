@@ -29,5 +29,5 @@ def add_commands(sub) -> None:
     p.set_defaults(func=_list)
     tsub = p.add_subparsers(dest="tasks_command")
     show = tsub.add_parser("show", help="a task's named features, tags and feature sets")
-    show.add_argument("name")
+    show.add_argument("name", help="a task name (misreward tasks) or 'package.module:SPEC'")
     show.set_defaults(func=_show)

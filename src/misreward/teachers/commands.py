@@ -94,7 +94,7 @@ def add_commands(sub) -> None:
     p.add_argument("--rewards", type=Path, help="(N, T) .npy of per-step true rewards (zeros on padding)")
     p.add_argument("--dataset", type=Path, help="a preference dataset file or saved Trajectories .npz, in place of the arrays")
     p.add_argument("--teacher", default="oracle", help="teacher spec, e.g. stochastic:beta=1 or myopic:gamma=0.99+mistakes:eps=0.1")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the split and of a stochastic teacher (default 0)")
     p.add_argument("--out", type=Path, required=True, help="dataset file to write (.npz)")
     p.add_argument("--feature-names", type=Path, help="text file, one 'name' or 'name tag' (causal/distractor) per line")
     p.add_argument("--task", help="take feature names and tags from a task (e.g. reacher)")
