@@ -1,4 +1,4 @@
-"""``misreward check`` on rewards the pipeline did not train: the README's worked example (a
+"""``misreward check`` on rewards the pipeline did not train: the user guide's worked example (a
 callable on examples/point_task.py) at tiny size, a TorchScript file, a `reward train` model
 directory, and one-line errors for bad rewards. Real SB3 SAC, real env, real torch."""
 
@@ -18,28 +18,28 @@ from misreward.reward.train import RewardConfig
 
 REPO = Path(__file__).resolve().parents[1]
 TASK = "examples.point_task:SPEC"
-# The README's commands at tiny size: small data, short RL, few evaluation episodes.
+# The worked example's commands at tiny size: small data, short RL, few evaluation episodes.
 TINY = ["--size", "8", "--expert-steps", "1200", "--eval-episodes", "4"]
 
 
-def readme_commands() -> list[list[str]]:
-    """The ``misreward`` lines of the README section "Your own task and reward" (first bash block)."""
-    text = (REPO / "README.md").read_text()
-    section = text[text.index("## Your own task and reward"):]
+def example_commands() -> list[list[str]]:
+    """The ``misreward`` lines of the guide's "Worked example" (docs/guide/your-own-task.md, first bash block)."""
+    text = (REPO / "docs" / "guide" / "your-own-task.md").read_text()
+    section = text[text.index("## Worked example"):]
     block = re.search(r"```bash\n(.*?)```", section, re.S).group(1)
     return [shlex.split(line.split("  #")[0])[1:] for line in block.splitlines() if line.startswith("misreward ")]
 
 
 @pytest.fixture(scope="module")
 def example(tmp_path_factory):
-    """Every README command, run from the repository root into a temporary results root."""
+    """Every worked-example command, run from the repository root into a temporary results root."""
     import os
 
     root, outputs = tmp_path_factory.mktemp("runs"), []
     cwd = os.getcwd()
     os.chdir(REPO)
     try:
-        for argv in readme_commands():
+        for argv in example_commands():
             argv = [a.replace("misreward_runs", str(root), 1) if a.startswith("misreward_runs") else a for a in argv]
             if argv[0] == "check":
                 argv = [("1200" if prev == "--rl-steps" else a) for prev, a in zip([""] + argv, argv)] + TINY + ["--out", str(root)]
@@ -50,7 +50,7 @@ def example(tmp_path_factory):
     return root, outputs
 
 
-def test_readme_example_checks_a_callable_before_and_after_rl(example, capsys):
+def test_worked_example_checks_a_callable_before_and_after_rl(example, capsys):
     root, commands = example
     assert [c[0] for c in commands] == ["tasks", "check", "check", "diagnose", "report"]
     run = root / "runs" / "check-wall_bonus"
