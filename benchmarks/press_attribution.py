@@ -1,5 +1,5 @@
 """Measurement: why a Feeding reward pays its PREF's steps and not the scripted ``spoon_press``
-(docs/studies/noise.md, session 15). Prints the learned reward per step on PREF's, GT's and the
+(docs/studies/noise.md, 2026-12-18). Prints the learned reward per step on PREF's, GT's and the
 press's steps; the change in PREF's when one feature block is replaced by the press's mean; and
 the reward as contact force is scaled on both. Usage:
 

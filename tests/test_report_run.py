@@ -119,7 +119,7 @@ def test_clip_plan_and_a_scripted_policy_gif(tmp_path):
 
 
 def test_verdict_sentence_names_the_conditions():
-    # issue 13's per-pair `full` row: return mostly recovered, success lost, reward prefers PREF
+    # the demo's per-pair `full` row (docs/results.md): return mostly recovered, success lost, reward prefers PREF
     agg = {"n_seeds": 3, "misidentified_seeds": 2, "test_acc": 0.949, "recovered_fraction": 0.88, "learned_pref": 5.58,
            "learned_gt": 2.06, "success_pref": 0.10, "success_gt": 0.86, "return_far_below_gt": False,
            "success_far_below_gt": True, "high_test_accuracy": True, "pref_far_below_gt": True, "reward_prefers_pref": True,

@@ -1,6 +1,6 @@
 """Every stage directory name (a hash of the stage's config) of the presets, tasks and appendix
 variants, and the ``--plan`` text of a few runs and studies, recorded before the orchestration
-layer was rewritten (issue 15; the paper preset before its fast path is ``paper-sb3``, issue 17): a
+layer was rewritten (the paper preset before its fast path is ``paper-sb3``): a
 change that renames a stage orphans every cache built before it.
 Computed from configs alone; nothing trains."""
 

@@ -16,7 +16,7 @@ from misreward.policy.population.stages import PolicyJob, train_population
 from misreward.progress import worker_pool
 
 # Per-update cost grows sublinearly up to 9 members of [100, 100] (21.7 ms for 9 against 7.2 ms
-# for 1, issue 17's table); past that the batched products are compute-bound and a population
+# for 1, docs/population.md's throughput table); past that the batched products are compute-bound and a population
 # gains little over two, while its replay buffers all stay in memory.
 MAX_MEMBERS = 9
 
