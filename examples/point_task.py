@@ -1,4 +1,4 @@
-"""Your own task and reward, worked example (README: "Your own task and reward").
+"""Your own task and reward, worked example (docs/guide/your-own-task.md, "Worked example").
 
 A point on a line moves towards a goal drawn anew each episode. The environment emits the
 step's features in ``info["features"]``; ``SPEC`` names and tags them, recomputes the true reward
