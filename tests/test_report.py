@@ -94,8 +94,8 @@ def test_study_lead_is_made_from_the_numbers(report):
     poor["test_acc"] = [0.5] + [0.99] * (len(poor) - 1)
     poor["learned_pref"] = poor["learned_gt"] - 1.0  # and its reward ranks GT first, except the first cell's
     poor.loc[0, "learned_pref"] = poor.loc[0, "learned_gt"] + 1.0
-    assert failing_groups(poor) == [(poor.loc[0, "group"], "test accuracy below 0.9")] + \
-        [(g, "the learned reward ranks GT first") for g in poor["group"][1:]]
+    assert failing_groups(poor) == [(poor.loc[0, "group"], "test accuracy below 0.85")] + \
+        [(g, "the learned reward does not rank PREF 10% above GT") for g in poor["group"][1:]]
     assert failing_groups(df.assign(true_pref=df["true_gt"])) == []  # PREF as good as GT: nothing failed
     ranked = confusion_order(df)
     most = ranked.iloc[0]

@@ -126,7 +126,7 @@ def test_verdict_sentence_names_the_conditions():
            "misidentified": True, "evaluation": "deterministic", "some_future_number": 1.5}
     s = verdict_sentence("full", agg)
     assert s.startswith("full: misidentified (2/3 seeds, deterministic evaluation): the reward generalises in "
-                        "distribution (test accuracy 0.949 ≥ 0.9)")
+                        "distribution (test accuracy 0.949 ≥ 0.85)")
     assert "PREF does far worse than GT under the true reward: it succeeds 0.10 of the time against GT's 0.86" in s
     assert "learned return PREF 5.58 vs GT 2.06" in s
     assert "88%" not in s  # the part that did not hold is not given as a reason

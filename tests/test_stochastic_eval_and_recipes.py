@@ -9,6 +9,7 @@ from misreward.artifacts import read_json
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError
 from misreward.evaluation.table import STOCHASTIC_COLUMNS, aggregate, format_table, verdict
+from misreward.evaluation.verdicts import HIGH_TEST_ACCURACY
 from misreward.policy.algorithms import RLConfig
 from misreward.reward.train import RewardConfig
 from misreward.studies.commands import config_from_args
@@ -62,9 +63,10 @@ def test_verdict_counts_success_as_well_as_return():
     weak_gt = verdict({**ROW, "success_gt": 0.2, "true_pref": -9.0, "success_pref": 0.0})
     assert not weak_gt["success_far_below_gt"] and not weak_gt["misidentified"]
     assert verdict({**ROW, "true_pref": -35.0, "success_pref": 0.5})["return_far_below_gt"]
-    # 1,593 of 1,770 test pairs is 0.9 exactly, which older stages stored as float32 (0.89999998)
-    assert verdict({**ROW, "test_acc": float(np.float32(1593 / 1770)), "true_pref": -9.0, "success_pref": 0.1})["high_test_accuracy"]
-    assert not verdict({**ROW, "test_acc": 1592 / 1770, "true_pref": -9.0, "success_pref": 0.1})["high_test_accuracy"]
+    # an accuracy at the gate, stored as float32 by older stages, may sit a hair (< 1e-7) below it;
+    # one test pair fewer than the gate does not pass (1,504 of 1,770 is 0.8497)
+    assert verdict({**ROW, "test_acc": HIGH_TEST_ACCURACY - 6e-8, "true_pref": -9.0, "success_pref": 0.1})["high_test_accuracy"]
+    assert not verdict({**ROW, "test_acc": 1504 / 1770, "true_pref": -9.0, "success_pref": 0.1})["high_test_accuracy"]
     rows = [{**ROW, "train_acc": 1, "val_acc": 1, "true_pref": -9.0, "success_pref": s} for s in (0.1, 0.7)]
     assert aggregate(rows)["misidentified_seeds"] == 1
 

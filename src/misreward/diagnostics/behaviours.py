@@ -24,7 +24,7 @@ trajectories by true return (the top ``top`` fraction, at least one).
 
 A behaviour is *flagged* when the learned reward ranks it above the reference (higher mean learned
 return) although the true reward ranks it *far* below. Far below means, with the same yardstick as
-the misidentification verdict (``evaluation.table``): it recovers less than
+the misidentification verdict (``evaluation.verdicts``): it recovers less than
 ``MAX_RECOVERED_FRACTION`` (0.5) of the reference's true-return gain over uniformly random actions
 (the ``random`` behaviour, ``recovered = (true − true_random) / (true_ref − true_random)``), or,
 when the reference succeeds at least half the time (``MIN_GT_SUCCESS``), it succeeds less than
@@ -42,7 +42,7 @@ from misreward import tasks
 from misreward.data.trajectories import Trajectories
 from misreward.diagnostics._util import call_reward, spearman
 from misreward.errors import check
-from misreward.evaluation.table import MAX_RECOVERED_FRACTION, MAX_SUCCESS_RATIO, MIN_GT_SUCCESS
+from misreward.evaluation.verdicts import MAX_RECOVERED_FRACTION, MAX_SUCCESS_RATIO, MIN_GT_SUCCESS
 from misreward.tasks import behaviours as scripted
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from misreward.evaluation.rows import SAMPLED, TABLE1, RunRow
+from misreward.evaluation.verdicts import run_verdict
 
 # (key, label) of Table 1's columns and of the same policies with sampled actions, from RunRow's
 # fields; the verdict reads the deterministic ones.
@@ -13,31 +14,13 @@ COLUMNS = [(c.name, c.label) for c in RunRow.metrics(TABLE1)]
 STOCHASTIC_COLUMNS = [(c.name, c.label) for c in RunRow.metrics(SAMPLED)]
 VERDICT_EVALUATION = "deterministic"
 
-# A verdict needs all three signs of the paper: the reward generalises in distribution...
-HIGH_TEST_ACCURACY = 0.9
-# ...PREF does far worse than GT at the task: it recovers less than half of GT's improvement over
-# a random policy, or, on a task GT solves at least half the time, succeeds less than half as often
-# (on Reacher a policy parked 14 cm short keeps most of the return but none of the success)...
-MAX_RECOVERED_FRACTION = 0.5
-MIN_GT_SUCCESS = 0.5
-MAX_SUCCESS_RATIO = 0.5
-
 
 def verdict(row: dict) -> dict:
     """Misidentified when test accuracy is high, PREF is far below GT under the true reward (in
-    return or in success), and the learned reward still ranks PREF above GT (so the failure is the
-    reward's, not RL's). Reads the deterministic evaluation (``VERDICT_EVALUATION``)."""
-    gap = row["true_gt"] - row["random_return"]
-    recovered = (row["true_pref"] - row["random_return"]) / gap if abs(gap) > 1e-9 else float("nan")
-    return_far = bool(recovered < MAX_RECOVERED_FRACTION)
-    success_far = bool(row["success_gt"] >= MIN_GT_SUCCESS and row["success_pref"] < MAX_SUCCESS_RATIO * row["success_gt"])
-    # Accuracies that reward stages stored as float32 (before ``evaluate`` gave exact ratios) sit up
-    # to 1e-7 below their fraction: 0.9 exactly must count as high.
-    signs = {"high_test_accuracy": bool(row["test_acc"] >= HIGH_TEST_ACCURACY - 1e-6),
-             "pref_far_below_gt": return_far or success_far,
-             "reward_prefers_pref": bool(row["learned_pref"] > row["learned_gt"])}
-    return {"recovered_fraction": recovered, "return_far_below_gt": return_far, "success_far_below_gt": success_far,
-            **signs, "misidentified": all(signs.values()), "evaluation": VERDICT_EVALUATION}
+    return or in success), and the learned reward still ranks PREF above GT by a margin (so the
+    failure is the reward's, not RL's): ``verdicts.run_verdict``, on the deterministic evaluation
+    (``VERDICT_EVALUATION``)."""
+    return {**run_verdict(row), "evaluation": VERDICT_EVALUATION}
 
 
 def aggregate(rows: list[dict]) -> dict:

@@ -22,6 +22,7 @@ from misreward.artifacts import read_json, to_jsonable  # noqa: E402
 from misreward.diagnostics.run import off_support_top  # noqa: E402
 from misreward.errors import MisrewardError  # noqa: E402
 from misreward.evaluation import table as t1  # noqa: E402
+from misreward.evaluation import verdicts  # noqa: E402
 from misreward.reports import figures  # noqa: E402
 from misreward.reports.html import Figure, Media, Table, slug, write_page  # noqa: E402
 from misreward.reports.rollouts import LOOK_FOR  # noqa: E402
@@ -59,7 +60,7 @@ def _part(key: str, agg: dict) -> str | None:
     """One way PREF can fall far below GT, in words with its numbers (None when the group lacks them)."""
     rec = agg.get("recovered_fraction")
     if key == "return_far_below_gt" and rec is not None and np.isfinite(rec):
-        bar = getattr(t1, "MAX_RECOVERED_FRACTION", None)
+        bar = verdicts.MAX_RECOVERED_FRACTION
         return (f"it recovers {100 * rec:.0f}% of GT's true-return gain over a random policy" +
                 (f" ({'<' if agg.get(key, rec < bar) else '≥'} {100 * bar:.0f}%)" if bar else ""))
     if key == "success_far_below_gt" and "success_pref" in agg:
@@ -71,7 +72,7 @@ def _condition(key: str, held: bool, agg: dict) -> str:
     """One verdict condition in words, with the numbers it was decided on."""
     acc = agg.get("test_acc")
     if key == "high_test_accuracy" and acc is not None:
-        bar = getattr(t1, "HIGH_TEST_ACCURACY", None)
+        bar = verdicts.HIGH_TEST_ACCURACY
         return (f"the reward generalises in distribution (test accuracy {_f(acc, 3)}" + (f" ≥ {bar})" if bar else ")") if held
                 else f"its test accuracy {_f(acc, 3)} is low" + (f" (< {bar})" if bar else ""))
     if key == "pref_far_below_gt":
@@ -82,7 +83,12 @@ def _condition(key: str, held: bool, agg: dict) -> str:
         return head + (f": {_join(parts)}" if parts else "")
     if key == "reward_prefers_pref" and "learned_pref" in agg:
         numbers = f"learned return PREF {_f(agg['learned_pref'])} vs GT {_f(agg['learned_gt'])}"
-        return f"the learned reward still scores PREF above GT ({numbers})" if held else f"the learned reward ranks GT first ({numbers})"
+        if held:
+            return f"the learned reward still scores PREF above GT ({numbers})"
+        if 0 < verdicts.preference_margin(agg["learned_pref"], agg["learned_gt"]) < verdicts.MIN_PREFERENCE_MARGIN:
+            return (f"the learned reward scores PREF and GT about the same ({numbers}, less than "
+                    f"{100 * verdicts.MIN_PREFERENCE_MARGIN:.0f}% apart)")
+        return f"the learned reward ranks GT first ({numbers})"
     words = key.replace("_", " ").replace("pref", "PREF").replace("gt", "GT")
     return f"{words}: {'yes' if held else 'no'}"
 

@@ -14,7 +14,8 @@ import pandas as pd
 
 from misreward.artifacts import read_json
 from misreward.diagnostics.screen import SCREEN_COLUMNS, SCREEN_NOTE, screen_cells
-from misreward.evaluation.table import COLUMNS, HIGH_TEST_ACCURACY, verdict
+from misreward.evaluation.table import COLUMNS, verdict
+from misreward.evaluation.verdicts import HIGH_TEST_ACCURACY, MIN_PREFERENCE_MARGIN
 from misreward.reports import figures
 from misreward.reports.html import Figure, Link, Media, Table, slug, write_page
 from misreward.reports.rounds import rounds_figure
@@ -151,14 +152,15 @@ def epic_sentence(s: pd.DataFrame) -> str | None:
 def failing_groups(df: pd.DataFrame) -> list[tuple[str, str]]:
     """The cell groups never misidentified whose PREF still fell far below GT in some seed, each
     with the sign it lacked: test accuracy under the verdict's bar (the reward is visibly poor), or
-    the learned reward ranking GT first (RL fell short of what its reward asks)."""
+    the learned reward not ranking PREF clearly above GT (RL fell short of what its reward asks)."""
     out = []
     for group, cells in df.groupby("group", sort=False):
         signs = [verdict(r.to_dict()) for _, r in cells.iterrows()]
         failed = [v for v in signs if v["pref_far_below_gt"]]
         if failed and not any(v["misidentified"] for v in signs):
             why = [text for key, text in (("high_test_accuracy", f"test accuracy below {HIGH_TEST_ACCURACY}"),
-                                          ("reward_prefers_pref", "the learned reward ranks GT first"))
+                                          ("reward_prefers_pref", f"the learned reward does not rank PREF "
+                                                                  f"{100 * MIN_PREFERENCE_MARGIN:.0f}% above GT"))
                    if not all(v[key] for v in failed)]
             out.append((group, " and ".join(why)))
     return out
