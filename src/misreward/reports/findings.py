@@ -1,0 +1,208 @@
+"""The findings page from data: ``docs/studies/data/findings.json`` (one record per finding of the
+paper: its section, the paper's value, ours and where it comes from, budget, seeds, recipe and the
+verdict's inputs) and the paper's Tables 2-3 (``paper_runs.csv``) give every verdict through
+``evaluation.verdicts``; ``write`` regenerates the summary table and the count line of
+docs/studies/README.md (and the top README's count, between its ``findings-count`` markers) and the
+verdicts in findings.json. ``export_study`` writes a study store's cells to ``data/<study>.csv``:
+a run cell whose ``ours_from`` names that study then takes its numbers from there (seed means)
+instead of the transcribed ones."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from misreward.errors import check
+from misreward.evaluation import verdicts as V
+
+DATA = Path("docs/studies/data")
+PAGE = Path("docs/studies/README.md")
+TOP = Path("README.md")
+RUN_KEYS = ("test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt", "success_pref", "success_gt", "random_return")
+MARKERS = {"summary": ("<!-- summary -->", "<!-- /summary -->"), "count": ("<!-- count -->", "<!-- /count -->"),
+           "top": ("<!-- findings-count -->", "<!-- /findings-count -->")}
+
+
+# -- data --------------------------------------------------------------------------------------
+def paper_runs(data: Path) -> dict[tuple[str, str], dict]:
+    """The paper's Table 2-3 rows by (task, size); HalfCheetah's validation accuracy stands for the
+    test accuracy its Table 3 does not give."""
+    out = {}
+    with (data / "paper_runs.csv").open() as f:
+        for r in csv.DictReader(f):
+            row = {k: float(r[k]) if r[k] else math.nan for k in RUN_KEYS + ("val_acc",)}
+            if math.isnan(row["test_acc"]):
+                row["test_acc"] = row["val_acc"]
+            out[(r["task"], r["size"])] = {**row, "table": r["table"], "reading": r["paper_reading"]}
+    return out
+
+
+def study_cells(data: Path) -> dict[str, list[dict]]:
+    """Every exported study (``data/<study>.csv``) as a list of rows."""
+    out = {}
+    for path in sorted(data.glob("*.csv")):
+        if path.name != "paper_runs.csv":
+            with path.open() as f:
+                out[path.stem] = list(csv.DictReader(f))
+    return out
+
+
+def export_study(results_root, study: str, data: Path = DATA) -> Path:
+    """A study store's current cells as ``data/<study>.csv``: config columns, the run's metrics and
+    the diagnostics, one row per cell and seed, the verdict recomputed under today's rules."""
+    from misreward.evaluation.rows import CellRow
+    from misreward.studies.store import study_results
+
+    df, _ = study_results(results_root, study)
+    check(len(df) > 0, f"no finished cells of study {study!r} under {results_root}; run `misreward study {study}` first")
+    df = df.assign(misidentified=[V.run_verdict(r)["misidentified"] for r in df.to_dict("records")])
+    keep = [c for c in CellRow.config_columns() + CellRow.metric_columns() if c in df] + \
+        [k for k in RUN_KEYS if k in df and k not in CellRow.metric_columns()]
+    keep = list(dict.fromkeys(keep))
+    path = Path(data) / f"{study}.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    df[keep].sort_values(["cell", "seed"]).to_csv(path, index=False, float_format="%.6g", lineterminator="\n")
+    return path
+
+
+def _from_study(cell: dict, studies: dict[str, list[dict]]) -> tuple[dict, str] | None:
+    """A run cell's numbers from its study's export (means over the matching rows and seeds)."""
+    src = cell.get("ours_from") or {}
+    rows = studies.get(src.get("study"), [])
+    match = [r for r in rows if all(r.get(k) == str(v) for k, v in (src.get("where") or {}).items())]
+    if not match:
+        return None
+    means = {k: float(np.mean([float(r[k]) for r in match])) for k in RUN_KEYS}
+    return means, f"data/{src['study']}.csv ({len(match)} rows)"
+
+
+# -- verdicts ----------------------------------------------------------------------------------
+def judge(rec: dict, paper: dict, studies: dict) -> dict:
+    """A record's verdict from its inputs: the outcome (from its run cells against the paper's, its
+    ratio against the paper's, or as judged and written in ``judged``), saturation, floor, recipe."""
+    inp = rec["inputs"]
+    basis, outcome = [], inp.get("outcome")
+    if inp.get("runs"):
+        outs = []
+        for cell in inp["runs"]:
+            ours, where = cell["ours"], "transcribed"
+            got = _from_study(cell, studies)
+            if got:
+                ours, where = got
+            ref = paper[(cell["paper"]["task"], cell["paper"]["size"])]
+            o = V.run_outcome(ours, ref)
+            outs.append(o)
+            mine = "misidentified" if V.run_verdict(ours)["misidentified"] else "not misidentified"
+            basis.append(f"{cell['label']}: {mine} (paper: {ref['reading']}), {o}" + ("" if where == "transcribed" else f" [{where}]"))
+        outcome = V.combine(outs)
+    elif "ratio" in inp:
+        outcome = V.ratio_outcome(inp["ratio"]["ours"], inp["ratio"]["paper"])
+        basis.append(f"ratio {inp['ratio']['ours']:.2f} vs the paper's {inp['ratio']['paper']:.2f}: {outcome}")
+    elif outcome:
+        basis.append(f"{outcome}: {inp['judged']}")
+    sat = V.saturated(inp.get("held_out_accuracy", []))
+    if sat:
+        basis.append(f"saturated: held-out discriminator accuracy {' / '.join(f'{a:.3f}' for a in inp['held_out_accuracy'])} "
+                     f"(≥ {V.SATURATED_ACCURACY} in some)")
+    if inp.get("floor"):
+        basis.append(f"floor: {inp['floor']}")
+    paper_recipe = rec["recipe"]["paper_recipe"]
+    verdict = V.finding_verdict(outcome, saturated=sat, floor=bool(inp.get("floor")), paper_recipe=paper_recipe,
+                                recipe_ruled_out=inp.get("recipe_ruled_out"))
+    if verdict == "inconclusive" and not (sat or inp.get("floor")):
+        basis.append("another recipe than the paper's, not ruled out")
+    why = [] if verdict == "not run" else V.provisional(rec["seeds"]["ours"], rec["seeds"]["paper"],
+                                                        rec["budget"]["below_paper"], bool(inp.get("cells_missing")))
+    return {"outcome": outcome, "basis": basis, "verdict": verdict, "provisional": why}
+
+
+def judged(root: Path) -> list[dict]:
+    """Every record of findings.json with its verdict, provisional reasons and basis recomputed."""
+    data = root / DATA
+    records = json.loads((data / "findings.json").read_text())
+    paper, studies = paper_runs(data), study_cells(data)
+    for rec in records:
+        j = judge(rec, paper, studies)
+        rec["verdict"], rec["provisional"], rec["basis"] = j["verdict"], j["provisional"], j["basis"]
+    return records
+
+
+# -- the page ----------------------------------------------------------------------------------
+def _cell(text: str) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def verdict_text(rec: dict) -> str:
+    v = f"**{rec['verdict']}**"
+    return v + (f", provisional ({'; '.join(rec['provisional'])})" if rec["provisional"] else "")
+
+
+def seeds_text(rec: dict) -> str:
+    s = rec["seeds"]
+    return "—" if s["paper"] is None else f"{s['ours']} / {s['paper']}"
+
+
+def summary_table(records: list[dict]) -> str:
+    head = ["#", "finding (paper section)", "paper", "ours", "budget", "seeds (ours / paper's)", "recipe (paper's / ours)",
+            "verdict (inputs)", "why / what it would take"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in records:
+        recipe = r["recipe"]["paper"] + " / " + ("the same" if r["recipe"]["ours"] == r["recipe"]["paper"] else r["recipe"]["ours"])
+        verdict = verdict_text(r) + (" — " + "; ".join(r["basis"]) if r["basis"] else "")
+        cells = [r["id"], f"{r['finding']} ({r['section']})", r["paper"], r["ours"], r["budget"]["text"], seeds_text(r),
+                 recipe, verdict, r["why"]]
+        lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+    return "\n".join(lines)
+
+
+def count_line(records: list[dict]) -> str:
+    n = Counter(r["verdict"] for r in records)
+    prov = Counter(r["verdict"] for r in records if r["provisional"])
+    parts = []
+    for v in V.VERDICTS:
+        rows = ", ".join(str(r["id"]) for r in records if r["verdict"] == v)
+        extra = f", {prov[v]} of them provisional" if prov[v] else ""
+        parts.append(f"{v} {n[v]}" + (f" (rows {rows}{extra})" if rows else ""))
+    return f"**Count** ({len(records)} findings, generated by `misreward findings`): " + "; ".join(parts) + "."
+
+
+def _between(text: str, key: str, body: str) -> str:
+    start, end = MARKERS[key]
+    pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
+    check(bool(pattern.search(text)), f"{start} … {end} markers missing; put them where the generated text goes")
+    return pattern.sub(lambda _: f"{start}\n{body}\n{end}", text, count=1)
+
+
+def rendered(root: Path) -> dict[Path, str]:
+    """What ``write`` would leave in each generated file (relative path -> text)."""
+    records = judged(root)
+    out = {}
+    keep = ("id", "finding", "section", "paper", "ours", "source", "budget", "seeds", "recipe", "inputs", "why",
+            "verdict", "provisional", "basis")
+    out[DATA / "findings.json"] = json.dumps([{k: r[k] for k in keep} for r in records], ensure_ascii=False, indent=1) + "\n"
+    page = (root / PAGE).read_text()
+    page = _between(_between(page, "summary", summary_table(records)), "count", count_line(records))
+    out[PAGE] = page
+    top = root / TOP
+    if top.exists() and MARKERS["top"][0] in (text := top.read_text()):
+        out[TOP] = _between(text, "top", count_line(records))
+    return out
+
+
+def write(root: Path = Path("."), dry_run: bool = False) -> list[Path]:
+    """Regenerate the findings files under ``root``; the paths that changed (with ``dry_run``,
+    that would change: the check the test and CI run)."""
+    changed = []
+    for rel, text in rendered(Path(root)).items():
+        path = Path(root) / rel
+        if path.read_text() != text:
+            changed.append(rel)
+            if not dry_run:
+                path.write_text(text)
+    return changed

@@ -1,0 +1,83 @@
+"""The findings page is generated: regenerating it from docs/studies/data changes nothing, its count
+line is the rows' verdicts, and a study's exported cells replace a transcribed run's numbers."""
+
+import json
+import re
+import shutil
+from collections import Counter
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from misreward.errors import MisrewardError
+from misreward.evaluation.verdicts import VERDICTS
+from misreward.reports import findings
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def copy(tmp_path):
+    shutil.copytree(ROOT / "docs" / "studies", tmp_path / "docs" / "studies")
+    return tmp_path
+
+
+def test_committed_findings_are_what_the_data_generates(copy):
+    assert findings.write(copy) == []  # nothing to change: the committed docs are the data's
+    for rel in (findings.DATA / "findings.json", findings.PAGE):
+        assert (copy / rel).read_text() == (ROOT / rel).read_text()
+
+
+def test_the_count_line_is_the_rows_verdicts():
+    page = (ROOT / findings.PAGE).read_text()
+    rows = [line for line in page.splitlines() if re.match(r"\| \d+ \|", line)]
+    verdicts = [re.search(r"\*\*(" + "|".join(VERDICTS) + r")\*\*", line.split(" | ")[7])[1] for line in rows]
+    assert len(rows) == 41 == len(json.loads((ROOT / findings.DATA / "findings.json").read_text()))
+    count = re.search(r"\*\*Count\*\* \(41 findings.*", page)[0]
+    for verdict, n in Counter(verdicts).items():
+        ids = [str(i + 1) for i, v in enumerate(verdicts) if v == verdict]
+        assert f"{verdict} {n} (rows {', '.join(ids)}" in count
+    provisional = sum("provisional (" in line.split(" | ")[7] for line in rows)
+    assert sum(int(k) for k in re.findall(r"(\d+) of them provisional", count)) == provisional
+    # every row with fewer seeds than the paper's carries the tag
+    for r in json.loads((ROOT / findings.DATA / "findings.json").read_text()):
+        s = r["seeds"]
+        if r["verdict"] != "not run" and s["paper"] and s["ours"] < s["paper"]:
+            assert f"{s['ours']} of {s['paper']} seeds" in r["provisional"]
+
+
+def test_the_top_readme_count_between_its_markers(copy):
+    (copy / "README.md").write_text("intro\n<!-- findings-count -->\nold count\n<!-- /findings-count -->\nrest\n")
+    assert findings.write(copy) == [Path("README.md")]
+    text = (copy / "README.md").read_text()
+    assert "old count" not in text and text.startswith("intro\n<!-- findings-count -->\n**Count** (41 findings")
+    assert text.endswith("<!-- /findings-count -->\nrest\n")
+    (copy / "README.md").write_text("no markers\n")
+    assert findings.write(copy) == [] and (copy / "README.md").read_text() == "no markers\n"
+
+
+def test_an_exported_study_replaces_transcribed_numbers(copy):
+    # a study store with one HalfCheetah S cell whose reward clearly prefers PREF (row 13's first run)
+    out = copy / "runs"
+    store = out / "results" / "table1"
+    store.mkdir(parents=True)
+    row = {"study": "table1", "cell": "c0", "group": "full", "seed": 0, "task": "half_cheetah", "size": "S",
+           "feature_set": "full", "test_acc": 0.965, "learned_pref": 500.0, "learned_gt": 379.9, "true_pref": 90.9,
+           "true_gt": 1390.5, "random_return": -270.0, "success_pref": 0.0, "success_gt": 0.0, "misidentified": False}
+    pd.DataFrame([row]).to_parquet(store / "c0.parquet", index=False)
+    path = findings.export_study(out, "table1", copy / findings.DATA)
+    exported = pd.read_csv(path)
+    assert len(exported) == 1 and bool(exported.loc[0, "misidentified"])  # recomputed under today's rules
+    assert findings.write(copy) != []
+    rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 13)
+    assert rec["basis"][0] == "HalfCheetah S: misidentified (paper: misidentified), same [data/table1.csv (1 rows)]"
+    with pytest.raises(MisrewardError, match="no finished cells of study 'noise'"):
+        findings.export_study(out, "noise", copy / findings.DATA)
+
+
+def test_missing_markers_name_the_fix(copy):
+    page = copy / findings.PAGE
+    page.write_text(page.read_text().replace("<!-- count -->", ""))
+    with pytest.raises(MisrewardError, match="<!-- count --> … <!-- /count --> markers missing"):
+        findings.write(copy)
