@@ -62,10 +62,12 @@ def test_every_readme_command_runs(tmp_path, capsys, monkeypatch):
             continue
         if argv[0] in PLANNED and argv[:2] != ["study", "list"]:
             argv = [*argv, "--plan"]
-        assert argv[0] in (*PLANNED, "tasks"), f"README shows `misreward {' '.join(argv)}`: say here how to run it"
+        if argv == ["findings"]:  # it rewrites the docs: here it only checks that they are up to date
+            argv = ["findings", "--check"]
+        assert argv[0] in (*PLANNED, "tasks", "findings"), f"README shows `misreward {' '.join(argv)}`: say here how to run it"
         assert cli.main([*argv, "--out", str(tmp_path)] if argv[0] in PLANNED else argv) == 0, argv
         printed = capsys.readouterr().out
-        assert printed.strip(), argv
+        assert printed.strip() or argv[0] == "findings", argv
         if "--plan" in argv:
             assert "to train" in printed and not list(tmp_path.rglob("config.json")), argv  # priced, nothing built
 
