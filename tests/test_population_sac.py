@@ -1,0 +1,281 @@
+"""Population SAC against SB3's ``SAC``, step for step: the same initial weights, the same replay
+batches and the same noise give SB3's critics, target critics, actor and log entropy coefficient
+to 1e-5 after 120 updates, alone and as member 0 of three; then planted bugs each break that.
+
+Only the random streams are shared with SB3's (its global torch noise for the reparameterised
+actions, its numpy draws for warm-up actions and replay indices, its env seeds); the losses, the
+optimisers and the loop are ours and SB3's own. Where the two differ by design, configured alike:
+- Widths and learning rates: population SAC takes one ``net_arch`` for actor and critics and one
+  ``learning_rate`` for all three Adams, as SB3 does when given one list and one number; both get
+  [16, 16] and lr 1e-3 here (the paper's recipe, [100, 100] and lr 3e-3, only costs more time).
+- The actor's mean and log std are one layer of 2|A| outputs, SB3's two heads: the same function.
+- Initial weights and all random draws come from each member's own generators, not torch's and
+  numpy's global ones (same distributions, other draws), so the tests copy weights and patch draws.
+- Timeouts: the population stores ``done`` as termination only, SB3 stores done and timeout and
+  masks at sampling (``handle_timeout_termination``): either way a truncation bootstraps from the
+  final observation and a termination does not. The paper's RLlib treated the time limit as
+  terminal (``recipes.py``); the population backend does not offer that.
+- Replay layout: a member's buffer is flat (vector step x env), SB3's is (step, env) sampled with
+  two index draws; the same uniform draw, mapped from one layout to the other.
+- Gradient steps: both take ``gradient_steps`` updates every ``train_freq`` vector steps once past
+  ``learning_starts`` env steps; the paper's one 4096 batch per env step is a recipe, not a difference.
+One difference is not by design: the population weights the critics' target and the actor's loss
+with the entropy coefficient after its Adam step, SB3 with the one before. ``_sb3_alpha_order``
+gives the population SB3's order for the comparisons (nothing else changes), and
+``test_the_entropy_coefficient_is_taken_after_its_step_where_sb3_takes_it_before`` measures the gap.
+"""
+
+import contextlib
+import copy
+import itertools
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import ReplayBufferSamples
+from stable_baselines3.common.logger import configure
+
+from misreward.policy.algorithms import make_env
+from misreward.policy.population import common
+from misreward.policy.population import sac as sac_module
+from misreward.policy.population.sac import Member, Population, PopulationSAC, SACSettings
+
+OBS, ACT, BATCH, UPDATES = 10, 2, 32, 120  # Reacher's sizes
+# lr 1e-3 and tau 0.02 move every tensor, target critics included, far past the tolerance in 120 updates
+KWARGS = {"learning_rate": 1e-3, "tau": 0.02, "batch_size": BATCH, "policy_kwargs": {"net_arch": [16, 16]}}
+TOL = 1e-5
+
+
+def _pairs(agent: PopulationSAC, model: SAC) -> list[tuple[str, torch.Tensor, torch.Tensor]]:
+    """(name, member 0's tensor as a view in SB3's layout, SB3's tensor) for every trained tensor."""
+    linears = lambda seq: [m for m in seq if isinstance(m, torch.nn.Linear)]  # noqa: E731
+    actor, a = model.actor, agent.act_dim
+    pairs = []
+    for i, layer in enumerate(linears(actor.latent_pi)):
+        pairs += [(f"actor.{i}.weight", agent.actor.weights[i][0].T, layer.weight),
+                  (f"actor.{i}.bias", agent.actor.biases[i][0, 0], layer.bias)]
+    w, b = agent.actor.weights[-1][0], agent.actor.biases[-1][0, 0]
+    pairs += [("actor.mu.weight", w[:, :a].T, actor.mu.weight), ("actor.mu.bias", b[:a], actor.mu.bias),
+              ("actor.log_std.weight", w[:, a:].T, actor.log_std.weight), ("actor.log_std.bias", b[a:], actor.log_std.bias)]
+    for name, ours, theirs in (("critic", agent.critic, model.critic), ("critic_target", agent.critic_target, model.critic_target)):
+        for j, q in enumerate(theirs.q_networks):  # member 0's twins are rows 0 and 1
+            for i, layer in enumerate(linears(q)):
+                pairs += [(f"{name}.q{j}.{i}.weight", ours.weights[i][j].T, layer.weight),
+                          (f"{name}.q{j}.{i}.bias", ours.biases[i][j, 0], layer.bias)]
+    return pairs + [("log_alpha", agent.log_alpha[:1], model.log_ent_coef)]
+
+
+def _sb3(agent: PopulationSAC, env=None) -> SAC:
+    """SB3's SAC with member 0's initial weights (its targets copied too, as SB3 starts them)."""
+    model = SAC("MlpPolicy", env if env is not None else make_env("reacher", 1, 0), seed=0, device="cpu",
+                buffer_size=1000, **copy.deepcopy(KWARGS))  # SB3 writes into policy_kwargs
+    model.set_logger(configure(None, []))
+    with torch.no_grad():
+        for _, ours, theirs in _pairs(agent, model):
+            theirs.copy_(ours)
+    return model
+
+
+def _gaps(agent: PopulationSAC, model: SAC) -> dict[str, float]:
+    return {name: float((ours - theirs).detach().abs().max()) for name, ours, theirs in _pairs(agent, model)}
+
+
+def _sb3_alpha_order(m: pytest.MonkeyPatch) -> None:
+    """The population's update with SB3's order: the critics' target and the actor's loss weighted
+    by the entropy coefficient from before its step (held back until the critics' step)."""
+    step = PopulationSAC._step
+
+    def sb3_order(self, name, loss):
+        if name == "alpha":
+            before = self.log_alpha.detach().clone()
+            step(self, name, loss)
+            self._stepped = self.log_alpha.detach().clone()
+            self.log_alpha.data.copy_(before)  # what the update reads next
+            return
+        if name == "critic":
+            self.log_alpha.data.copy_(self._stepped)
+        step(self, name, loss)
+
+    m.setattr(PopulationSAC, "_step", sb3_order)
+
+
+def _member_noise(m: pytest.MonkeyPatch) -> None:
+    """Member 0's noise from torch's global stream, SB3's; the other members' from their own generators."""
+    def noise(gens, shape):
+        return torch.cat([torch.randn(shape)[None]] + ([common.noise(gens[1:], shape)] if len(gens) > 1 else []))
+    m.setattr(sac_module, "noise", noise)
+
+
+# -- updates on the same batches ------------------------------------------------------------------
+def _batches(seed: int) -> list[dict[str, np.ndarray]]:
+    """Replay batches with every fifth row terminal (Reacher never terminates), actions in [-1, 1]."""
+    rng = np.random.default_rng(seed)
+    f = lambda *shape: rng.normal(size=shape).astype(np.float32)  # noqa: E731
+    return [{"obs": f(BATCH, OBS), "next_obs": f(BATCH, OBS), "action": rng.uniform(-1, 1, (BATCH, ACT)).astype(np.float32),
+             "reward": f(BATCH), "done": (rng.random(BATCH) < 0.2).astype(np.float32)} for _ in range(UPDATES)]
+
+
+@pytest.fixture(scope="module")
+def sb3_updates() -> SAC:
+    """SB3's ``SAC.train``: 120 gradient steps on ``_batches(0)``, noise from torch's seed 7."""
+    model = _sb3(PopulationSAC([0], OBS, ACT, SACSettings.from_kwargs(KWARGS)))
+    batches = iter(_batches(0))
+
+    class Replay:
+        def sample(self, batch_size, env=None):
+            b = {k: torch.from_numpy(v) for k, v in next(batches).items()}
+            return ReplayBufferSamples(b["obs"], b["action"], b["next_obs"], b["done"][:, None], b["reward"][:, None])
+
+    model.replay_buffer = Replay()
+    torch.manual_seed(7)
+    model.train(UPDATES, BATCH)
+    return model
+
+
+def _updated(k: int, m: pytest.MonkeyPatch) -> PopulationSAC:
+    """Members 0..k-1 after 120 ``PopulationSAC.update`` calls, member 0 on SB3's batches and noise."""
+    agent = PopulationSAC(list(range(k)), OBS, ACT, SACSettings.from_kwargs(KWARGS))
+    _member_noise(m)
+    gens = [common.generator(i, 0, 1) for i in range(k)]
+    torch.manual_seed(7)
+    for batch in zip(*[_batches(i) for i in range(k)]):
+        agent.update({key: torch.from_numpy(np.stack([b[key] for b in batch])) for key in batch[0]}, gens)
+    return agent
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_updates_are_sb3s_updates_on_the_same_batches_and_noise(sb3_updates, monkeypatch, k):
+    # Entropy coefficient (target -|A|), twin critics against the target critics' soft value with
+    # terminal rows masked, the actor on the updated critics through the tanh-corrected log-prob,
+    # Polyak targets, three Adams: all SB3's, for a member alone and beside two others.
+    _sb3_alpha_order(monkeypatch)
+    gaps = _gaps(_updated(k, monkeypatch), sb3_updates)
+    assert max(gaps.values()) < TOL, gaps
+    assert float(sb3_updates.log_ent_coef.detach().abs().max()) > 0.05  # α did move
+    start = PopulationSAC([0], OBS, ACT, SACSettings.from_kwargs(KWARGS))
+    assert min(_gaps(start, sb3_updates).values()) > 100 * TOL  # and so did every tensor, the targets too
+
+
+def test_the_entropy_coefficient_is_taken_after_its_step_where_sb3_takes_it_before(sb3_updates, monkeypatch):
+    # The one difference not by design (see the module's docstring): without SB3's order the
+    # critics part from SB3's by far more than the tolerance. If sac.py adopts SB3's order, this
+    # test fails: then drop it and ``_sb3_alpha_order``.
+    gaps = _gaps(_updated(1, monkeypatch), sb3_updates)
+    assert max(v for n, v in gaps.items() if n.startswith("critic")) > 100 * TOL
+    assert gaps["log_alpha"] < TOL  # its own update does not read α
+
+
+# -- planted bugs: each one must part member 0 from SB3 --------------------------------------------
+def _wrap(m, owner, name, make):
+    m.setattr(owner, name, make(getattr(owner, name)))
+
+
+def _polyak(m, weight=lambda tau: tau, swap=False):
+    lerp = torch._foreach_lerp_  # the population's Polyak step (CPU Adam does not call it)
+    m.setattr(torch, "_foreach_lerp_", lambda t, s, w: lerp(s, t, weight(w)) if swap else lerp(t, s, weight(w)))
+
+
+def _polyak_before_the_critics_step(m):
+    lerp = torch._foreach_lerp_
+    m.setattr(torch, "_foreach_lerp_", lambda t, s, w: None)
+
+    def make(step):
+        def early(self, name, loss):
+            if name == "critic":
+                with torch.no_grad():
+                    lerp(list(self.critic_target.parameters()), list(self.critic.parameters()), self.settings.tau)
+            step(self, name, loss)
+        return early
+    _wrap(m, PopulationSAC, "_step", make)
+
+
+def _entropy_target(m, target):
+    def make(init):
+        def planted(self, *args):
+            init(self, *args)
+            self.target_entropy = target
+        return planted
+    _wrap(m, PopulationSAC, "__init__", make)
+
+
+def _tanh_correction(m, times):
+    """Log-probabilities with ``times`` x SB3's tanh correction (0: none, -1: its sign flipped)."""
+    def make(sample):
+        def planted(self, obs, noise):
+            action, log_prob = sample(self, obs, noise)
+            return action, log_prob + (1 - times) * torch.log(1 - action**2 + 1e-6).sum(-1)
+        return planted
+    _wrap(m, PopulationSAC, "sample", make)
+
+
+def _terminations_bootstrap(m):
+    _wrap(m, PopulationSAC, "update", lambda update: lambda self, batch, gens: update(self, {**batch, "done": 0 * batch["done"]}, gens))
+
+
+def _shared_adam_moments(m):
+    """Members sharing Adam's moments: each step leaves every member the members' mean (twins apart)."""
+    def make(step):
+        def planted(self, name, loss):
+            step(self, name, loss)
+            for state in self.optimizers[name].state.values():
+                for key in ("exp_avg", "exp_avg_sq"):
+                    rows = state[key].view(self.k, -1)
+                    rows.copy_(rows.mean(0, keepdim=True).expand_as(rows))
+        return planted
+    _wrap(m, PopulationSAC, "_step", make)
+
+
+def _target_is_the_critic(m):
+    def make(init):
+        def planted(self, *args):
+            init(self, *args)
+            self.critic_target = self.critic
+        return planted
+    _wrap(m, PopulationSAC, "__init__", make)
+
+
+def _target_trained_by_the_critics_loss(m):
+    """The target's value computed with gradients (the update's first no_grad, the target's,
+    dropped) and the target stepped by the critics' Adam as well as by Polyak."""
+    calls = itertools.count()
+
+    class Torch:  # sac.py's torch: of the update's two no_grad blocks, the first lets gradients through
+        def __getattr__(self, name):
+            return getattr(torch, name)
+
+        def no_grad(self):
+            return contextlib.nullcontext() if next(calls) % 2 == 0 else torch.no_grad()
+
+    def make_init(init):
+        def planted(self, *args):
+            init(self, *args)
+            self.critic_target.requires_grad_(True)
+            self.optimizers["critic"].add_param_group({"params": list(self.critic_target.parameters())})
+        return planted
+    _wrap(m, PopulationSAC, "__init__", make_init)
+    m.setattr(sac_module, "torch", Torch())
+
+
+PLANTED = {
+    "polyak with 1 - tau": lambda m: _polyak(m, weight=lambda tau: 1 - tau),
+    "polyak pulls the critic to its target": lambda m: _polyak(m, swap=True),
+    "polyak before the critics' step": _polyak_before_the_critics_step,
+    "entropy target +|A|": lambda m: _entropy_target(m, float(ACT)),
+    "entropy target -1": lambda m: _entropy_target(m, -1.0),
+    "no tanh correction": lambda m: _tanh_correction(m, 0),
+    "tanh correction's sign flipped": lambda m: _tanh_correction(m, -1),
+    "terminations bootstrap": _terminations_bootstrap,
+    "members share Adam's moments": _shared_adam_moments,
+    "the target is the critic": _target_is_the_critic,
+    "the target trained by the critics' loss": _target_trained_by_the_critics_loss,
+}
+
+
+@pytest.mark.parametrize("bug", PLANTED)
+def test_each_planted_bug_parts_member_0_from_sb3(sb3_updates, monkeypatch, bug):
+    _sb3_alpha_order(monkeypatch)
+    PLANTED[bug](monkeypatch)
+    # three members, so that sharing between members can show; the others plant the same in one
+    gaps = _gaps(_updated(3, monkeypatch), sb3_updates)
+    assert max(gaps.values()) > 10 * TOL, gaps
