@@ -27,6 +27,7 @@ gives the population SB3's order for the comparisons (nothing else changes), and
 
 import contextlib
 import copy
+import dataclasses
 import itertools
 
 import numpy as np
@@ -66,10 +67,10 @@ def _pairs(agent: PopulationSAC, model: SAC) -> list[tuple[str, torch.Tensor, to
     return pairs + [("log_alpha", agent.log_alpha[:1], model.log_ent_coef)]
 
 
-def _sb3(agent: PopulationSAC, env=None) -> SAC:
+def _sb3(agent: PopulationSAC, env, **kwargs) -> SAC:
     """SB3's SAC with member 0's initial weights (its targets copied too, as SB3 starts them)."""
-    model = SAC("MlpPolicy", env if env is not None else make_env("reacher", 1, 0), seed=0, device="cpu",
-                buffer_size=1000, **copy.deepcopy(KWARGS))  # SB3 writes into policy_kwargs
+    # a copy: SB3 writes into policy_kwargs
+    model = SAC("MlpPolicy", env, seed=0, device="cpu", buffer_size=1000, **copy.deepcopy(KWARGS), **kwargs)
     model.set_logger(configure(None, []))
     with torch.no_grad():
         for _, ours, theirs in _pairs(agent, model):
@@ -109,7 +110,7 @@ def _member_noise(m: pytest.MonkeyPatch) -> None:
 
 # -- updates on the same batches ------------------------------------------------------------------
 def _batches(seed: int) -> list[dict[str, np.ndarray]]:
-    """Replay batches with every fifth row terminal (Reacher never terminates), actions in [-1, 1]."""
+    """Replay batches, about one row in five terminal (Reacher never terminates), actions in [-1, 1]."""
     rng = np.random.default_rng(seed)
     f = lambda *shape: rng.normal(size=shape).astype(np.float32)  # noqa: E731
     return [{"obs": f(BATCH, OBS), "next_obs": f(BATCH, OBS), "action": rng.uniform(-1, 1, (BATCH, ACT)).astype(np.float32),
@@ -119,7 +120,7 @@ def _batches(seed: int) -> list[dict[str, np.ndarray]]:
 @pytest.fixture(scope="module")
 def sb3_updates() -> SAC:
     """SB3's ``SAC.train``: 120 gradient steps on ``_batches(0)``, noise from torch's seed 7."""
-    model = _sb3(PopulationSAC([0], OBS, ACT, SACSettings.from_kwargs(KWARGS)))
+    model = _sb3(PopulationSAC([0], OBS, ACT, SACSettings.from_kwargs(KWARGS)), make_env("reacher", 1, 0))
     batches = iter(_batches(0))
 
     class Replay:
@@ -171,6 +172,15 @@ def _wrap(m, owner, name, make):
     m.setattr(owner, name, make(getattr(owner, name)))
 
 
+def _after_init(m, plant):
+    init = PopulationSAC.__init__
+
+    def planted(self, *args):
+        init(self, *args)
+        plant(self)
+    m.setattr(PopulationSAC, "__init__", planted)
+
+
 def _polyak(m, weight=lambda tau: tau, swap=False):
     lerp = torch._foreach_lerp_  # the population's Polyak step (CPU Adam does not call it)
     m.setattr(torch, "_foreach_lerp_", lambda t, s, w: lerp(s, t, weight(w)) if swap else lerp(t, s, weight(w)))
@@ -188,15 +198,6 @@ def _polyak_before_the_critics_step(m):
             step(self, name, loss)
         return early
     _wrap(m, PopulationSAC, "_step", make)
-
-
-def _entropy_target(m, target):
-    def make(init):
-        def planted(self, *args):
-            init(self, *args)
-            self.target_entropy = target
-        return planted
-    _wrap(m, PopulationSAC, "__init__", make)
 
 
 def _tanh_correction(m, times):
@@ -226,15 +227,6 @@ def _shared_adam_moments(m):
     _wrap(m, PopulationSAC, "_step", make)
 
 
-def _target_is_the_critic(m):
-    def make(init):
-        def planted(self, *args):
-            init(self, *args)
-            self.critic_target = self.critic
-        return planted
-    _wrap(m, PopulationSAC, "__init__", make)
-
-
 def _target_trained_by_the_critics_loss(m):
     """The target's value computed with gradients (the update's first no_grad, the target's,
     dropped) and the target stepped by the critics' Adam as well as by Polyak."""
@@ -247,13 +239,10 @@ def _target_trained_by_the_critics_loss(m):
         def no_grad(self):
             return contextlib.nullcontext() if next(calls) % 2 == 0 else torch.no_grad()
 
-    def make_init(init):
-        def planted(self, *args):
-            init(self, *args)
-            self.critic_target.requires_grad_(True)
-            self.optimizers["critic"].add_param_group({"params": list(self.critic_target.parameters())})
-        return planted
-    _wrap(m, PopulationSAC, "__init__", make_init)
+    def plant(agent):
+        agent.critic_target.requires_grad_(True)
+        agent.optimizers["critic"].add_param_group({"params": list(agent.critic_target.parameters())})
+    _after_init(m, plant)
     m.setattr(sac_module, "torch", Torch())
 
 
@@ -261,13 +250,13 @@ PLANTED = {
     "polyak with 1 - tau": lambda m: _polyak(m, weight=lambda tau: 1 - tau),
     "polyak pulls the critic to its target": lambda m: _polyak(m, swap=True),
     "polyak before the critics' step": _polyak_before_the_critics_step,
-    "entropy target +|A|": lambda m: _entropy_target(m, float(ACT)),
-    "entropy target -1": lambda m: _entropy_target(m, -1.0),
+    "entropy target +|A|": lambda m: _after_init(m, lambda agent: setattr(agent, "target_entropy", float(ACT))),
+    "entropy target -1, not -|A|": lambda m: _after_init(m, lambda agent: setattr(agent, "target_entropy", -1.0)),
     "no tanh correction": lambda m: _tanh_correction(m, 0),
     "tanh correction's sign flipped": lambda m: _tanh_correction(m, -1),
     "terminations bootstrap": _terminations_bootstrap,
     "members share Adam's moments": _shared_adam_moments,
-    "the target is the critic": _target_is_the_critic,
+    "the target is the critic": lambda m: _after_init(m, lambda agent: setattr(agent, "critic_target", agent.critic)),
     "the target trained by the critics' loss": _target_trained_by_the_critics_loss,
 }
 
@@ -276,6 +265,103 @@ PLANTED = {
 def test_each_planted_bug_parts_member_0_from_sb3(sb3_updates, monkeypatch, bug):
     _sb3_alpha_order(monkeypatch)
     PLANTED[bug](monkeypatch)
-    # three members, so that sharing between members can show; the others plant the same in one
+    # three members, so that members sharing state can show (each other bug shows in one alone too)
     gaps = _gaps(_updated(3, monkeypatch), sb3_updates)
+    assert max(gaps.values()) > 10 * TOL, gaps
+
+
+# -- training end to end on real Reacher ----------------------------------------------------------
+N_ENVS, WARM = 2, 40  # 140 vector steps: 20 of uniform warm-up actions, then 120 updates, one each
+STEPS = 140 * N_ENVS  # and two 50-step time limits per env
+
+
+class Draws:
+    """Member 0's numpy draws, SB3's: warm-up actions, and replay indices drawn flat (vector step x
+    env, the population's layout) and split into SB3's (step, env) pair of draws."""
+
+    def __init__(self):
+        rng = np.random.default_rng(1)
+        self.warm = rng.uniform(-1, 1, (WARM // N_ENVS, N_ENVS, ACT)).astype(np.float32)
+        self.flat = [rng.integers(0, WARM + N_ENVS * (i + 1), BATCH) for i in range(UPDATES)]
+        self.sb3 = iter(x for flat in self.flat for x in (flat // N_ENVS, flat % N_ENVS))  # SB3: step, then env
+        self.sb3_warm = iter(self.warm.reshape(-1, ACT))
+        self.ours, self.ours_warm = iter(self.flat), iter(self.warm)
+
+    def randint(self, low, high=None, size=None):  # SB3's replay sampling
+        return next(self.sb3)
+
+    def uniform(self, low, high, shape):  # ours: warm-up actions
+        return next(self.ours_warm)
+
+    def integers(self, low, high, size):  # ours: replay sampling
+        flat = next(self.ours)
+        assert flat.max() < high  # drawn for this buffer size
+        return flat
+
+
+def _env_seeds() -> list[int]:
+    return [int(s) for s in np.random.SeedSequence([0, 0, 3]).generate_state(N_ENVS)]  # member 0's (MemberEnvs)
+
+
+def _population(k: int) -> Population:
+    kwargs = {**copy.deepcopy(KWARGS), "learning_starts": WARM, "buffer_size": 1000}
+    return Population("reacher", SACSettings.from_kwargs(kwargs), [Member(i) for i in range(k)], N_ENVS, STEPS)
+
+
+@pytest.fixture(scope="module")
+def sb3_learn() -> SAC:
+    """SB3's ``SAC.learn`` on Reacher, from member 0's initial weights, with ``Draws`` and torch's seed 7."""
+    model = _sb3(_population(1).agent, make_env("reacher", N_ENVS, 0), learning_starts=WARM)
+    model.env._seeds = _env_seeds()
+    draws = Draws()
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(np.random, "randint", draws.randint)
+        m.setattr(model.action_space, "sample", lambda: next(draws.sb3_warm))
+        torch.manual_seed(7)
+        model.learn(STEPS)
+    assert next(draws.sb3, None) is None and model.num_timesteps == STEPS  # every draw used, none more
+    return model
+
+
+def _trained(k: int, m: pytest.MonkeyPatch) -> Population:
+    population, draws, default_rng = _population(k), Draws(), np.random.default_rng
+    _sb3_alpha_order(m)
+    _member_noise(m)
+    m.setattr(np.random, "default_rng", lambda *a, **kw: draws if a == ([0, 0, 2],) else default_rng(*a, **kw))
+    torch.manual_seed(7)
+    population.train(STEPS)
+    return population
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_training_is_sb3s_training_given_the_same_weights_draws_and_env_seeds(sb3_learn, monkeypatch, k):
+    # The loop around the update: warm-up actions until learning_starts, one update per vector step
+    # after it, the squashed actions stored in [-1, 1], transitions stored with the final
+    # observation of an episode, and the time limits bootstrapped.
+    population = _trained(k, monkeypatch)
+    gaps = _gaps(population.agent, sb3_learn)
+    assert max(gaps.values()) < TOL, gaps
+    sb3, ours = sb3_learn.replay_buffer, population.buffer.data
+    flat = lambda x: x[:STEPS // N_ENVS].reshape(STEPS, *x.shape[2:])  # noqa: E731  (step, env) -> step x env
+    assert sb3.timeouts.sum() == 4 and sb3.dones.sum() == 4  # the time limits, and nothing terminal
+    # the same transitions (the physics amplifies the actions' float32 rounding to ~1e-5 by the end)
+    assert np.allclose(ours["action"][0, :STEPS], flat(sb3.actions), atol=1e-6)
+    assert np.allclose(ours["next_obs"][0, :STEPS], flat(sb3.next_observations), atol=1e-4)
+    assert np.allclose(ours["reward"][0, :STEPS], flat(sb3.rewards), atol=1e-5)
+    assert not ours["done"].any()
+
+
+def _timeouts_terminal(m):
+    _wrap(m, common.MemberEnvs, "step", lambda step: lambda self, *a: dataclasses.replace(
+        s := step(self, *a), terminated=s.terminated | s.truncated))
+
+
+def _reset_obs_as_final(m):
+    _wrap(m, common.MemberEnvs, "step", lambda step: lambda self, *a: dataclasses.replace(s := step(self, *a), final_obs=s.obs))
+
+
+@pytest.mark.parametrize("bug", [_timeouts_terminal, _reset_obs_as_final])
+def test_timeouts_stored_as_terminal_or_with_the_next_episodes_obs_part_training_from_sb3(sb3_learn, monkeypatch, bug):
+    bug(monkeypatch)
+    gaps = _gaps(_trained(1, monkeypatch).agent, sb3_learn)
     assert max(gaps.values()) > 10 * TOL, gaps
