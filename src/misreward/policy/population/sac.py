@@ -5,7 +5,8 @@ backend), the population agent (actor, twin critics, targets, entropy coefficien
 population axis), its replay buffer, and the training loop over one gymnasium vector env of all
 members' environments. Members share the task, the algorithm and its settings; each has its own
 seed (initial weights, exploration noise, replay sampling, env seeds), environments, replay buffer
-and reward (the true one or a learned ``RewardFn``). The update follows SB3's SAC step for step.
+and reward (the true one or a learned ``RewardFn``). The update follows SB3's SAC step for step but
+for when it reads the entropy coefficient (``PopulationSAC.update``).
 """
 
 from __future__ import annotations
@@ -90,7 +91,9 @@ class PopulationSAC(PopulationAgent):
     # -- one gradient step of every member ------------------------------------------------------
     def update(self, batch: dict[str, torch.Tensor], generators: Sequence[torch.Generator]) -> None:
         """SB3's SAC step: entropy coefficient, critics, actor, then Polyak targets. Every loss is
-        a sum over members of that member's mean loss, so each member's gradient is its own."""
+        a sum over members of that member's mean loss, so each member's gradient is its own. One
+        difference: the critics' target and the actor's loss take α after its step, SB3's the α
+        from before it (tests/test_population_sac.py measures the gap and compares in SB3's order)."""
         s, (_, b, _) = self.settings, batch["obs"].shape
         pi, log_prob = self.sample(batch["obs"], noise(generators, (b, self.act_dim)))
         alpha_loss = -(self.log_alpha[:, None] * (log_prob + self.target_entropy).detach()).mean(1).sum()
