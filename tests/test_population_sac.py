@@ -19,10 +19,9 @@ optimisers and the loop are ours and SB3's own. Where the two differ by design, 
   two index draws; the same uniform draw, mapped from one layout to the other.
 - Gradient steps: both take ``gradient_steps`` updates every ``train_freq`` vector steps once past
   ``learning_starts`` env steps; the paper's one 4096 batch per env step is a recipe, not a difference.
-One difference is not by design: the population weights the critics' target and the actor's loss
-with the entropy coefficient after its Adam step, SB3 with the one before. ``_sb3_alpha_order``
-gives the population SB3's order for the comparisons (nothing else changes), and
-``test_the_entropy_coefficient_is_taken_after_its_step_where_sb3_takes_it_before`` measures the gap.
+The population once weighted the critics' target and the actor's loss with the entropy coefficient
+after its Adam step, SB3 with the one before: these tests found it (the critics then parted from
+SB3's by 3.2e-3 after 120 updates), and the population now takes SB3's order.
 """
 
 import contextlib
@@ -82,25 +81,6 @@ def _gaps(agent: PopulationSAC, model: SAC) -> dict[str, float]:
     return {name: float((ours - theirs).detach().abs().max()) for name, ours, theirs in _pairs(agent, model)}
 
 
-def _sb3_alpha_order(m: pytest.MonkeyPatch) -> None:
-    """The population's update with SB3's order: the critics' target and the actor's loss weighted
-    by the entropy coefficient from before its step (held back until the critics' step)."""
-    step = PopulationSAC._step
-
-    def sb3_order(self, name, loss):
-        if name == "alpha":
-            before = self.log_alpha.detach().clone()
-            step(self, name, loss)
-            self._stepped = self.log_alpha.detach().clone()
-            self.log_alpha.data.copy_(before)  # what the update reads next
-            return
-        if name == "critic":
-            self.log_alpha.data.copy_(self._stepped)
-        step(self, name, loss)
-
-    m.setattr(PopulationSAC, "_step", sb3_order)
-
-
 def _member_noise(m: pytest.MonkeyPatch) -> None:
     """Member 0's noise from torch's global stream, SB3's; the other members' from their own generators."""
     def noise(gens, shape):
@@ -150,21 +130,11 @@ def test_updates_are_sb3s_updates_on_the_same_batches_and_noise(sb3_updates, mon
     # Entropy coefficient (target -|A|), twin critics against the target critics' soft value with
     # terminal rows masked, the actor on the updated critics through the tanh-corrected log-prob,
     # Polyak targets, three Adams: all SB3's, for a member alone and beside two others.
-    _sb3_alpha_order(monkeypatch)
     gaps = _gaps(_updated(k, monkeypatch), sb3_updates)
     assert max(gaps.values()) < TOL, gaps
     assert float(sb3_updates.log_ent_coef.detach().abs().max()) > 0.05  # α did move
     start = PopulationSAC([0], OBS, ACT, SACSettings.from_kwargs(KWARGS))
     assert min(_gaps(start, sb3_updates).values()) > 100 * TOL  # and so did every tensor, the targets too
-
-
-def test_the_entropy_coefficient_is_taken_after_its_step_where_sb3_takes_it_before(sb3_updates, monkeypatch):
-    # The one difference not by design (see the module's docstring): without SB3's order the
-    # critics part from SB3's by far more than the tolerance. If sac.py adopts SB3's order, this
-    # test fails: then drop it and ``_sb3_alpha_order``.
-    gaps = _gaps(_updated(1, monkeypatch), sb3_updates)
-    assert max(v for n, v in gaps.items() if n.startswith("critic")) > 100 * TOL
-    assert gaps["log_alpha"] < TOL  # its own update does not read α
 
 
 # -- planted bugs: each one must part member 0 from SB3 --------------------------------------------
@@ -263,7 +233,6 @@ PLANTED = {
 
 @pytest.mark.parametrize("bug", PLANTED)
 def test_each_planted_bug_parts_member_0_from_sb3(sb3_updates, monkeypatch, bug):
-    _sb3_alpha_order(monkeypatch)
     PLANTED[bug](monkeypatch)
     # three members, so that members sharing state can show (each other bug shows in one alone too)
     gaps = _gaps(_updated(3, monkeypatch), sb3_updates)
@@ -325,7 +294,6 @@ def sb3_learn() -> SAC:
 
 def _trained(k: int, m: pytest.MonkeyPatch) -> Population:
     population, draws, default_rng = _population(k), Draws(), np.random.default_rng
-    _sb3_alpha_order(m)
     _member_noise(m)
     m.setattr(np.random, "default_rng", lambda *a, **kw: draws if a == ([0, 0, 2],) else default_rng(*a, **kw))
     torch.manual_seed(7)

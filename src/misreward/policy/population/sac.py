@@ -91,14 +91,14 @@ class PopulationSAC(PopulationAgent):
     # -- one gradient step of every member ------------------------------------------------------
     def update(self, batch: dict[str, torch.Tensor], generators: Sequence[torch.Generator]) -> None:
         """SB3's SAC step: entropy coefficient, critics, actor, then Polyak targets. Every loss is
-        a sum over members of that member's mean loss, so each member's gradient is its own. One
-        difference: the critics' target and the actor's loss take α after its step, SB3's the α
-        from before it (tests/test_population_sac.py measures the gap and compares in SB3's order)."""
+        a sum over members of that member's mean loss, so each member's gradient is its own. The
+        critics' target and the actor's loss take α from before its step, as SB3's do
+        (tests/test_population_sac.py)."""
         s, (_, b, _) = self.settings, batch["obs"].shape
         pi, log_prob = self.sample(batch["obs"], noise(generators, (b, self.act_dim)))
+        alpha = self.log_alpha.detach().exp()[:, None]
         alpha_loss = -(self.log_alpha[:, None] * (log_prob + self.target_entropy).detach()).mean(1).sum()
         self._step("alpha", alpha_loss)
-        alpha = self.log_alpha.detach().exp()[:, None]
         with torch.no_grad():
             next_pi, next_log_prob = self.sample(batch["next_obs"], noise(generators, (b, self.act_dim)))
             next_q = self.q(self.critic_target, batch["next_obs"], next_pi).min(1).values - alpha * next_log_prob
