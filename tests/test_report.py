@@ -1,6 +1,6 @@
-"""``misreward report`` for real: a tiny study's pages, its sentences, figures and the PREF|GT
-rollout GIFs of its most and least confused cells, checked in the files and in a headless Chromium
-(skipped when Chromium is not installed)."""
+"""``misreward report`` for real: a tiny study's pages, its verdict lines, tables, figures, the PREF|GT
+rollout GIFs of its most and least confused cells and its sentences, checked in the files and in a
+headless Chromium (``browser.needs_chromium``)."""
 
 import re
 from html import unescape
@@ -16,7 +16,7 @@ from misreward.reports.html import render
 from misreward.reward.train import RewardConfig
 from misreward.studies import run_study
 
-from browser import chromium, needs_chromium, seen
+from browser import needs_chromium, screenshot, seen
 
 TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=4, expert=RLConfig("sac", 1500), rl=RLConfig("sac", 1500),
             reward=RewardConfig(max_epochs=5))
@@ -140,24 +140,57 @@ def test_report_of_one_run_directory_and_bad_input(report, tmp_path):
     assert cli.main(["report", str(tmp_path / "missing")]) == 2
 
 
+def test_study_page_reads_at_a_glance(report):
+    root, rep = report
+    from misreward.reports.study_report import group_verdicts, study_rows, study_summary
+
+    df, _, _ = study_rows(root, "distractors")
+    s = study_summary(df)
+    lines = group_verdicts(s)
+    page = unescape((rep / "study_distractors.html").read_text())
+    # a verdict line per cell group first, then Table 1, the animations, and the sentences last
+    at = [page.index(text) for text, _ in lines] + [page.index(x) for x in (
+        "<h2>Table 1 per cell group</h2>", 'src="media/rollout_', "<h2>EPIC and KL</h2>", '<div class="lead">')]
+    assert at == sorted(at) and len(lines) == len(s) == 3  # bars: full; sensitivity: k = 0, 8
+    for (text, bad), (_, r) in zip(lines, s.iterrows()):
+        assert bad == (r["misidentified"] > 0) and text.startswith(f"{r['group']}: {'misidentified' if bad else 'not misidentified'} (")
+        assert f"test accuracy {r['test_acc']:.2f}" in text
+    # Table 1 per cell group to 2-3 significant digits
+    table = re.search(r"<h2>Table 1 per cell group</h2>.*?</table>", page, re.S).group(0)
+    numbers = [t for c in re.findall(r"<td>([^<]*)</td>", table) for t in re.findall(r"−?\d+\.\d+", c)]
+    assert len(numbers) >= 2 * 8
+    assert all(len(t.lstrip("−").replace(".", "").lstrip("0")) in (2, 3) or float(t.replace("−", "-")) == 0 for t in numbers), numbers
+    # each animation's episodes and its evaluation's success beside them, and the still of their last frames
+    assert page.count("PREF return quantile") == 2 and page.count("would succeed") == 2
+    assert len(set(re.findall(r'src="(media/rollout_[^"]+\.png)"', page))) == 2
+
+
 @needs_chromium
-def test_study_page_renders_in_headless_chromium(report, tmp_path):
-    _, rep = report
+def test_study_page_renders_in_headless_chromium(report, capsys):
+    root, rep = report
     page = rep / "study_distractors.html"
-    shown = seen(page)
-    assert shown["lead"].startswith("Task reacher") and "misidentified in at least one seed" in shown["lead"]
-    sizes = {src: (w, h) for src, w, h in shown["images"]}
+    shown = seen(page, ".verdicts p", "table", 'img[src$=".gif"]', ".lead")
+    from misreward.reports.study_report import group_verdicts, study_rows, study_summary
+
+    assert shown["text"][".verdicts p"] == [text for text, _ in group_verdicts(study_summary(study_rows(root, "distractors")[0]))]
+    top = shown["top"]
+    assert max(top[".verdicts p"]) < top["table"][0] < min(top['img[src$=".gif"]']) < top[".lead"][0]
+    assert "group\tseeds\tTrain acc" in shown["tables"][0]  # after its caption, the budget
+    lead = shown["text"][".lead"][0]
+    assert lead.startswith("Task reacher") and "misidentified in at least one seed" in lead
+    sizes = {src: (w, h) for src, w, h, _ in shown["images"]}
     assert all(w > 100 and h > 100 for w, h in sizes.values()), sizes  # every image decoded: none missing or broken
     gifs = [s for s in sizes if s.endswith(".gif")]
     assert len(gifs) == 2 and all(sizes[g] == (2 * 240 + 4, 240) for g in gifs)  # PREF | GT panels
+    assert all(sizes[g[:-4] + ".png"] == (2 * 240 + 4, 3 * 240 + 8) for g in gifs)  # and the stills of 3 episodes
     assert {"media/study_distractors_bars.png", "media/study_distractors_sensitivity.png"} <= set(sizes)
     assert sum("saliency_pref" in s for s in sizes) == 2
-    # and what a reader sees: tables, red/blue bars and rollout frames, not a blank page
-    png = tmp_path / "study.png"
-    proc = chromium(f"--screenshot={png}", "--window-size=1200,2000", page.resolve().as_uri())
-    assert png.exists() and "ERR_FILE_NOT_FOUND" not in proc.stderr, proc.stderr[-2000:]
+    # and what a reader sees, kept under the results root: tables, red/blue bars and rollout frames, not a blank page
+    png = screenshot(page, rep / "study_distractors_screenshot.png")
+    with capsys.disabled():
+        print(f"\nscreenshot of the study page: {png}")
     pixels = np.asarray(Image.open(png).convert("RGB"), dtype=float)
     assert pixels.shape[:2] == (2000, 1200) and pixels.std() > 20
     assert ((pixels.max(axis=2) - pixels.min(axis=2)) > 60).mean() > 0.02
     index = seen(rep / "index.html", "ul")
-    assert index["lead"].strip() == "distractors"
+    assert index["text"]["ul"][0].strip() == "distractors"

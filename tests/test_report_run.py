@@ -1,6 +1,6 @@
-"""The run report of a tiny real Reacher run (SAC 1500 steps, diagnosed): the sentences that open it,
-its diagnostics figures and its PREF | GT animations, checked in the files and in headless Chromium
-(skipped when Chromium is not installed)."""
+"""The run report of a tiny real Reacher run (SAC 1500 steps, diagnosed): its verdict lines, Table 1,
+its PREF | GT animations of the evaluation's quantile episodes, its diagnostics figures and the
+sentences at its end, checked in the files and in headless Chromium (``browser.needs_chromium``)."""
 
 import json
 import re
@@ -14,11 +14,12 @@ from PIL import Image
 from misreward import pipeline
 from misreward.diagnostics import diagnose_run
 from misreward.policy.algorithms import RLConfig
-from misreward.reports.rollouts import clip_plan, side_by_side_gif
-from misreward.reports.run_report import summary_sentences, verdict_sentence, write_report
+from misreward.data.trajectories import Trajectories
+from misreward.reports.rollouts import clip_plan, quantile_episodes, side_by_side_gif
+from misreward.reports.run_report import sig, summary_sentences, verdict_line, verdict_sentence, write_report
 from misreward.reward.train import RewardConfig
 
-from browser import chromium, needs_chromium, seen
+from browser import needs_chromium, screenshot, seen
 
 TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=4, expert=RLConfig("sac", 1500), rl=RLConfig("sac", 1500),
             reward=RewardConfig(max_epochs=5), feature_sets=("full", "causal"))
@@ -34,7 +35,30 @@ def run(tmp_path_factory):
     return results, run_dir, write_report(results, run_dir)
 
 
-def test_report_opens_with_sentences_from_the_numbers(run):
+def _sig_digits(token: str) -> int:
+    return len(token.lstrip("−-").replace(".", "").lstrip("0"))
+
+
+def test_report_reads_at_a_glance(run):
+    results, run_dir, html = run
+    text = unescape(html.read_text())
+    # verdict lines first, then Table 1, the animations, the diagnostics, the sentences
+    lines = [verdict_line(name, agg) for name, agg in results["groups"].items()]
+    at = [text.index(x) for x in (*lines, "<h2>Table 1</h2>", 'src="media/rollout_', "<h2>Diagnostics</h2>", '<div class="lead">')]
+    assert at == sorted(at) and text.index('<div class="verdicts">') < at[0]
+    for (name, agg), line in zip(results["groups"].items(), lines):
+        assert line.startswith(f"{name}: {'misidentified' if agg['misidentified'] else 'not misidentified'} (")
+        assert f"test accuracy {agg['test_acc']:.2f}" in line and f"{100 * agg['recovered_fraction']:.0f}% of GT's" in line
+    md = (run_dir / "report.md").read_text()
+    assert md.index(lines[0]) < md.index("| Features |") < md.index("pref_vs_gt_full.png") < md.index("Trained on reacher")
+    # Table 1 to 2-3 significant digits (one seed: no spreads)
+    table = re.search(r"<h2>Table 1</h2>.*?</table>", text, re.S).group(0)
+    cells = re.findall(r"<td>([−\d.]+)</td>", table)
+    assert len(cells) >= 2 * 8 and all(_sig_digits(c) in (2, 3) or float(c.replace("−", "-")) == 0 for c in cells), cells
+    assert {f"{results['groups']['full'][k]:.3g}".replace("-", "−") for k in ("true_gt", "true_pref")} & set(cells)
+
+
+def test_report_ends_with_sentences_from_the_numbers(run):
     results, run_dir, html = run
     text = html.read_text()
     lead = unescape(re.search(r'<div class="lead">(.*?)</div>', text, re.S).group(1))
@@ -49,8 +73,9 @@ def test_report_opens_with_sentences_from_the_numbers(run):
         assert ("not misidentified" in line) != bool(agg["misidentified"])
         assert f"test accuracy {agg['test_acc']:.3f}" in line
     # animations and diagnostics are described too: episodes per side, top saliency features, EPIC
-    assert "The animations play PREF (left) and GT (right) from the same 3 start states" in lead
-    assert re.search(r"PREF succeeds in [0-3]/3", lead)
+    assert ("The animations play PREF (left) and GT (right) from the same 3 start states, those of PREF's evaluation "
+            "episodes at the 25/50/75 % quantiles of its true return") in lead
+    assert re.search(r"PREF succeeds in [0-3]/3 of them \([\d.]+ over its evaluation\)", lead)
     top = diag["rows"][0]["saliency"]["pref"]["ranking"][0]
     assert f"Diagnostics of full (seed 0): the reward leans most on {top}" in lead and "EPIC distance" in lead
     sup = diag["rows"][0]["support"]
@@ -83,6 +108,54 @@ def _arm(panel: np.ndarray) -> np.ndarray:
     return (panel[..., 2] - panel[..., 0]) > 30
 
 
+def test_animations_play_the_evaluation_quantile_episodes(run):
+    results, run_dir, html = run
+    text = unescape(html.read_text())
+    for r in (r for r in results["rows"] if r["seed"] == 0):
+        pref, gt = (Trajectories.load(Path(r["stages"][k]) / "rollouts.npz") for k in ("pref_eval", "gt_eval"))
+        name = f"rollout_{Path(r['stages']['pref']).name}_{Path(r['stages']['gt']).name}"
+        clip = json.loads((run_dir / "media" / f"{name}.json").read_text())
+        order, n = np.argsort(pref.returns(), kind="stable"), len(pref)
+        assert [e["episode"] for e in clip["episodes"]] == [order[int(q * n)] for q in (0.25, 0.5, 0.75)]
+        assert [e["quantile"] for e in clip["episodes"]] == [0.25, 0.5, 0.75]
+        for e in clip["episodes"]:  # replayed from the evaluation's start states: the evaluation's own episodes
+            i = e["episode"]
+            assert np.isclose(e["return_pref"], pref.returns()[i], atol=1e-3) and e["success_pref"] == pref.success[i]
+            assert np.isclose(e["return_gt"], gt.returns()[i], atol=1e-3) and e["success_gt"] == gt.success[i]
+        # each episode's return and success under the animation, and the evaluation's beside them
+        table = text[text.index(f'src="media/{name}.gif"'):]
+        table = table[:table.index("</table>")]
+        for j, e in enumerate(clip["episodes"]):
+            won = lambda who: "success" if e[f"success_{who}"] else "failure"  # noqa: E731
+            assert (f"<td class=\"l\">{j + 1}</td><td class=\"l\">{100 * e['quantile']:.0f} %</td><td class=\"l\">#{e['episode'] + 1}"
+                    f"</td><td>{sig(e['return_pref'])}</td><td>{won('pref')}</td><td>{sig(e['return_gt'])}</td><td>{won('gt')}</td>") in table
+        p, k = pref.success.mean(), len(clip["episodes"])
+        assert f"<td class=\"l\">all {n}</td>" in table and f"<td>{sig(p)} ± " in table
+        stated = re.search(r"would succeed ([\d.]+) ± ([\d.]+) \(PREF\)", table)
+        assert float(stated.group(1)) == pytest.approx(p, abs=0.01)
+        shown = np.mean([e["success_pref"] for e in clip["episodes"]])
+        assert abs(shown - p) <= float(stated.group(2)) + 1e-9  # within the sampling error the caption states
+        assert np.isclose(float(stated.group(2)), 2 * np.sqrt(p * (1 - p) / k), atol=0.01)
+
+
+def test_still_holds_each_episode_last_frame(run):
+    _, run_dir, _ = run
+    gif = sorted((run_dir / "media").glob("rollout_*.gif"))[0]
+    frames, still = _frames(gif), np.asarray(Image.open(gif.with_suffix(".png")).convert("RGB"), dtype=np.int16)
+    rows = [still[k * (PANEL + 4):k * (PANEL + 4) + PANEL] for k in range(3)]
+    assert still.shape[0] == 3 * PANEL + 8
+    for k, row in enumerate(rows):
+        diffs = [np.abs(f - row).mean() for f in frames]
+        j = int(np.argmin(diffs))
+        assert diffs[j] < 3.0  # the row is a frame of the animation (up to palette quantisation)...
+        if k < 2:  # ...the one before the next episode's reset (its PREF and GT panels start equal)
+            nxt = frames[j + 1]
+            assert np.abs(nxt[18:, :PANEL] - nxt[18:, PANEL + 4:]).mean() < 3.0
+            assert np.abs(frames[j][18:, :PANEL] - frames[j][18:, PANEL + 4:]).mean() > 3.0
+        else:  # ...the animation's last
+            assert j == len(frames) - 1
+
+
 def test_animations_show_the_agent_moving(run):
     results, run_dir, _ = run
     gifs = sorted((run_dir / "media").glob("rollout_*.gif"))
@@ -108,8 +181,12 @@ def test_animations_show_the_agent_moving(run):
 def test_clip_plan_and_a_scripted_policy_gif(tmp_path):
     assert clip_plan(50) == (3, 1) and clip_plan(200) == (1, 2) and clip_plan(1000) == (1, 9)
     still, spin = (lambda obs: np.zeros(2, np.float32)), (lambda obs: np.array([1.0, 0.0], np.float32))
-    out = side_by_side_gif("reacher", spin, still, tmp_path / "clip.gif", seed=3, episodes=2)
-    assert [e["seed"] for e in out["episodes"]] == [3, 4] and out["success_pref"] == 0.0
+    # the episodes at a quarter, half and three quarters of the way up the returns; fewer for fewer episodes
+    assert quantile_episodes(np.array([5.0, 1.0, 3.0, 2.0]), 3) == [(0.25, 3), (0.5, 2), (0.75, 0)]
+    assert quantile_episodes(np.array([5.0, 1.0, 3.0]), 1) == [(0.5, 2)]
+    assert [i for _, i in quantile_episodes(np.array([2.0, 1.0]), 3)] == [1, 0]
+    out = side_by_side_gif("reacher", spin, still, tmp_path / "clip.gif", seeds=[3, 4])
+    assert [e["seed"] for e in out["episodes"]] == [3, 4] and not any(e["success_pref"] for e in out["episodes"])
     assert Image.open(out["still"]).size == (2 * PANEL + 4, 2 * PANEL + 4)  # each episode's end, one row each
     frames = _frames(tmp_path / "clip.gif")
     # the spinning arm (left) changes every frame; the arm under zero torque (right) barely moves
@@ -140,18 +217,25 @@ def test_verdict_sentence_names_the_conditions():
 
 
 @needs_chromium
-def test_run_report_in_headless_chromium(run, tmp_path):
-    _, run_dir, html = run
-    shown = seen(html)
-    assert shown["lead"].startswith("Trained on reacher") and "misidentified" in shown["lead"] and "EPIC distance" in shown["lead"]
-    sizes = {src: (w, h) for src, w, h in shown["images"]}
+def test_run_report_in_headless_chromium(run, capsys):
+    results, run_dir, html = run
+    shown = seen(html, ".verdicts p", "table", 'img[src$=".gif"]', ".lead")
+    # what a reader meets first: the verdict lines, then Table 1, the animations, and the sentences last
+    assert shown["text"][".verdicts p"] == [verdict_line(n, agg) for n, agg in results["groups"].items()]
+    top = shown["top"]
+    assert max(top[".verdicts p"]) < top["table"][0] < min(top['img[src$=".gif"]']) < top[".lead"][0]
+    assert shown["tables"][0].startswith("Features\tTrain acc") and all(n in shown["tables"][0] for n in results["groups"])
+    assert shown["text"][".lead"][0].startswith("Trained on reacher") and "EPIC distance" in shown["text"][".lead"][0]
+    # every image decoded: the GIFs (PREF | GT panels), their stills (3 episodes), the figures
+    sizes = {src: (w, h) for src, w, h, _ in shown["images"]}
+    assert all(w > 100 and h > 100 for w, h in sizes.values()), sizes
     gifs = [s for s in sizes if s.endswith(".gif")]
     assert len(gifs) == 2 and all(sizes[g] == (2 * PANEL + 4, PANEL) for g in gifs)
-    assert sum("saliency_pref" in s for s in sizes) == 2 and all(w > 100 and h > 100 for w, h in sizes.values())
-    # what the page looks like: the first animation sits near the top, the arm visible in it
-    png = tmp_path / "page.png"
-    proc = chromium(f"--screenshot={png}", "--window-size=1200,1400", html.resolve().as_uri())
-    assert png.exists(), proc.stderr[-2000:]
-    assert "ERR_FILE_NOT_FOUND" not in proc.stderr
+    assert all(sizes[g[:-4] + ".png"] == (2 * PANEL + 4, 3 * PANEL + 8) for g in gifs)
+    assert sum("saliency_pref" in s for s in sizes) == 2
+    # what the page looks like, kept beside the report: the arm visible in the animations near the top
+    png = screenshot(html, run_dir / "report_screenshot.png", 1200, 1400)
+    with capsys.disabled():
+        print(f"\nscreenshot of the run report: {png}")
     shot = np.asarray(Image.open(png).convert("RGB"), dtype=np.int16)
     assert _arm(shot).sum() > 500  # Reacher's arm drawn on screen, from the GIF

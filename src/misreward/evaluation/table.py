@@ -35,24 +35,26 @@ def aggregate(rows: list[dict]) -> dict:
     return out
 
 
-def table_cells(groups: dict[str, dict], digits: int = 3) -> tuple[list[str], list[list[str]]]:
+def table_cells(groups: dict[str, dict], digits: int = 3, cell=None) -> tuple[list[str], list[list[str]]]:
     """Table 1 as a header and one row of cells per group (e.g. feature set): values as mean ± std,
     the sampled-action columns where the groups have them, the verdict (of the deterministic
-    columns) last. ``format_table`` writes it as Markdown; the HTML report as a table."""
+    columns) last. ``cell(mean, std)`` writes a value (std None for one seed; default ``digits``
+    decimals). ``format_table`` writes it as Markdown; the reports with significant digits."""
+    cell = cell or (lambda m, s: f"{m:.{digits}f}" + ("" if s is None else f" ± {s:.{digits}f}"))
     columns = COLUMNS + [c for c in STOCHASTIC_COLUMNS if all(c[0] in agg for agg in groups.values())]
     header = ["Features", *(t for _, t in columns), f"Verdict ({VERDICT_EVALUATION})"]
     rows = []
     for name, agg in groups.items():
         cells = [name]
         for key, _ in columns:
-            cells.append(f"{agg[key]:.{digits}f}" + (f" ± {agg[key + '_std']:.{digits}f}" if agg["n_seeds"] > 1 else ""))
+            cells.append(cell(agg[key], agg[key + "_std"] if agg["n_seeds"] > 1 else None))
         v = "misidentified" if agg["misidentified"] else "not misidentified"
         rows.append([*cells, f"{v} ({agg['misidentified_seeds']}/{agg['n_seeds']} seeds)"])
     return header, rows
 
 
-def format_table(groups: dict[str, dict], digits: int = 3) -> str:
+def format_table(groups: dict[str, dict], digits: int = 3, cell=None) -> str:
     """``table_cells`` as a Markdown table."""
-    header, rows = table_cells(groups, digits)
+    header, rows = table_cells(groups, digits, cell)
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])

@@ -70,14 +70,14 @@ class Media:
         shutil.copyfile(src, self.dir / name)
         return name
 
-    def rollout(self, task: str, stages: dict, seed: int = 0) -> dict | None:
-        """The PREF | GT rollout GIF of a row (cached by its stage directories): its file ``name``
-        and per-episode figures (``rollouts.try_gif``)."""
+    def rollout(self, task: str, stages: dict) -> dict | None:
+        """The PREF | GT rollout GIF of a row (cached by its stage directories): its file ``name``,
+        its still's, and per-episode figures (``rollouts.try_gif``)."""
         if not self.gifs:
             return None
         name = f"rollout_{Path(stages['pref']).name}_{Path(stages['gt']).name}.gif"
-        out = try_gif(task, stages, self.dir / name, seed)
-        return out and {**out, "name": name}
+        out = try_gif(task, stages, self.dir / name)
+        return out and {**out, "name": name, "still_name": Path(name).with_suffix(".png").name}
 
 
 # -- a run -------------------------------------------------------------------------------------

@@ -1,6 +1,8 @@
-"""A run's report: a few plain sentences made from its numbers (what was trained, each feature
-set's verdict and why, what the animations show, where the diagnostics point), then Table 1, the
-returns figure, the diagnostics and the PREF | GT animations; as Markdown and as static HTML.
+"""A run's report, read at a glance: one verdict line per feature set (misidentified or not, and
+the three numbers that decide it), Table 1, the PREF | GT animations of episodes that represent the
+evaluation, the diagnostics, then a few plain sentences made from the numbers (what was trained,
+each verdict and why, what the animations show, where the diagnostics point); as Markdown and as
+static HTML.
 
 ``write_report`` writes it into the run directory; ``misreward report`` (``html.render_run``)
 fills the same template (``templates/run.html.j2``) for its own pages."""
@@ -46,11 +48,55 @@ def returns_figure(groups: dict[str, dict]):
     return fig
 
 
-# -- the sentences ----------------------------------------------------------------------------
+# -- the numbers ------------------------------------------------------------------------------
 def _f(v, digits: int = 2) -> str:
     """A number for a sentence or a cell: a true minus sign, "n/a" for a metric not measured (NaN)."""
     return "n/a" if v is None or np.isnan(v) else f"{v:.{digits}f}".replace("-", "−")
 
+
+def sig(v, like=None) -> str:
+    """``v`` to 2–3 significant digits (3 from 0.1 on but at most 2 decimals, else 2: −18.9, 5.58,
+    0.95, 0.040, 123), or to the decimals ``like`` gets (a spread beside its mean); as ``_f`` otherwise."""
+    ref = abs(float(v if like is None else like)) if v is not None and np.isfinite(v) else 0.0
+    power = int(np.floor(np.log10(ref))) if ref > 0 else 0
+    return _f(v, 1 - power if 0 < ref < 0.1 else min(2, max(0, 2 - power)))
+
+
+def _cell(mean, std) -> str:
+    """A Table 1 cell: the mean, and ± the spread over seeds where there are several."""
+    return sig(mean) + ("" if std is None or np.isnan(mean) else f" ± {sig(std, mean)}")
+
+
+def table1(groups: dict[str, dict]) -> Table:
+    """Table 1 of the report (``table.table_cells`` with ``sig``'s digits), misidentified rows marked."""
+    return Table(*t1.table_cells(groups, cell=_cell), classes=["bad" if g["misidentified"] else "" for g in groups.values()])
+
+
+def verdict_line(name: str, agg: dict, misidentified: bool | None = None) -> str:
+    """A feature set's (or cell group's) verdict and the three numbers it is decided on: test
+    accuracy, how far PREF falls below GT under the true reward, and the learned returns of both;
+    ``misidentified`` overrides the group's own verdict (a study's: in any seed)."""
+    bad = agg["misidentified"] if misidentified is None else misidentified
+    seeds = f"{agg.get('misidentified_seeds', int(bad))}/{agg.get('n_seeds', 1)} seeds"
+    parts = []
+    if (acc := agg.get("test_acc")) is not None:
+        parts.append(f"test accuracy {sig(acc)} {'≥' if agg.get('high_test_accuracy', acc >= t1.HIGH_TEST_ACCURACY) else '<'} "
+                     f"{t1.HIGH_TEST_ACCURACY:g}")
+    far = []
+    if (rec := agg.get("recovered_fraction")) is not None and np.isfinite(rec):
+        far.append(f"{100 * rec:.0f}% of GT's true-return gain {'<' if rec < t1.MAX_RECOVERED_FRACTION else '≥'} "
+                   f"{100 * t1.MAX_RECOVERED_FRACTION:.0f}%")
+    if "success_pref" in agg:
+        far.append(f"success {sig(agg['success_pref'])} vs GT's {sig(agg['success_gt'])}")
+    if far:
+        parts.append(f"PREF {'' if agg.get('pref_far_below_gt') else 'not '}far below GT: {', '.join(far)}")
+    if "learned_pref" in agg:
+        above = agg["learned_pref"] > agg["learned_gt"]
+        parts.append(f"learned return PREF {sig(agg['learned_pref'])} {'>' if above else '≤'} GT {sig(agg['learned_gt'])}")
+    return f"{name}: {'misidentified' if bad else 'not misidentified'} ({seeds})" + (f" — {'; '.join(parts)}" if parts else "")
+
+
+# -- the sentences ----------------------------------------------------------------------------
 
 # The parts of "PREF far below GT" (table.verdict): described inside it, not as conditions of their own.
 PARTS = ("return_far_below_gt", "success_far_below_gt")
@@ -176,21 +222,54 @@ def diagnostics_sentences(diagnostics: dict, task: str) -> list[str]:
     return out
 
 
+def _quantiles(clip: dict) -> str:
+    return "/".join(f"{100 * e['quantile']:.0f}" for e in clip["episodes"]) + " %"
+
+
 def animation_sentence(task: str, clips: dict[str, dict]) -> str | None:
-    """What the PREF | GT animations show, from each clip's per-episode figures."""
+    """What the PREF | GT animations show, from each clip's per-episode and evaluation-wide figures."""
     clips = {k: v for k, v in clips.items() if v}
     if not clips:
         return None
-    n = len(next(iter(clips.values()))["episodes"])
-    look = LOOK_FOR.get(task)
+    first = next(iter(clips.values()))
+    n, look = len(first["episodes"]), LOOK_FOR.get(task)
 
     def side(c: dict, who: str) -> str:
         wins = sum(e[f"success_{who}"] for e in c["episodes"])
-        return f"{who.upper()} succeeds in {wins}/{len(c['episodes'])} (mean true return {_f(c[f'return_{who}'])})"
+        return (f"{who.upper()} succeeds in {wins}/{len(c['episodes'])} of them "
+                f"({sig(c['evaluation'][f'success_{who}'])} over its evaluation)")
 
     per = "; ".join(f"with {name}, {side(c, 'pref')} and {side(c, 'gt')}" for name, c in clips.items())
-    return (f"The animations play PREF (left) and GT (right) from the same {n} start state{'s' if n != 1 else ''}"
+    return (f"The animations play PREF (left) and GT (right) from the same {n} start state{'s' if n != 1 else ''}, "
+            f"those of PREF's evaluation episodes at the {_quantiles(first)} quantiles of its true return"
             + (f" ({look})" if look else "") + f": {per}.")
+
+
+def _range(p: float, n: int) -> str:
+    """``p ± 2 standard errors`` of a success fraction over ``n`` episodes (about 95 %)."""
+    return f"{sig(p)} ± {sig(2 * np.sqrt(p * (1 - p) / n), p)}"
+
+
+def clip_view(title: str, clip: dict | None) -> dict:
+    """What the pages show of a rollout clip (``Media.rollout``): the GIF, the still of each
+    episode's last frame, and a table of each episode's return and success beside the evaluation's."""
+    if not clip:
+        return {"title": title, "gif": None}
+    ev, k = clip["evaluation"], len(clip["episodes"])
+    yes = lambda v: "success" if v else "failure"  # noqa: E731
+    rows = [[f"{j + 1}", f"{100 * e['quantile']:.0f} %", f"#{e['episode'] + 1}",
+             *(x for who in ("pref", "gt") for x in (sig(e[f"return_{who}"]), yes(e[f"success_{who}"])))]
+            for j, e in enumerate(clip["episodes"])]
+    rows.append([f"all {ev['episodes']}", "", "", *(x for who in ("pref", "gt") for x in (
+        sig(ev[f"return_{who}"]), _range(ev[f"success_{who}"], ev["episodes"])))])
+    drawn = " and ".join(f"{_range(ev[f'success_{w}'], k)} ({w.upper()})" for w in ("pref", "gt"))
+    note = (f"Episodes at the {_quantiles(clip)} quantiles of PREF's true return over its evaluation's {ev['episodes']} "
+            f"start states, GT from the same states; the last row is the whole evaluation. {k} episode{'s' if k != 1 else ''} "
+            f"drawn at random from it would succeed {drawn} of the time (± two standard errors).")
+    return {"title": title, "gif": Figure(clip["name"], f"{title}: PREF (left) and GT (right), same start states"),
+            "still": Figure(clip["still_name"], "the last frame of each episode"),
+            "episodes": Table(["episode", "PREF return quantile", "evaluation episode", "PREF return", "PREF success",
+                               "GT return", "GT success"], rows, left=3, caption=note)}
 
 
 def summary_sentences(results: dict, diagnostics: dict | None = None) -> list[str]:
@@ -241,12 +320,13 @@ def run_context(results: dict, media: Media, prefix: str, diagnostics: tuple[dic
     first = {}
     for r in rows:  # one animation per feature set, of its first seed
         first.setdefault(r["feature_set"], r)
-    clips = {fs: media.rollout(cfg["task"], r["stages"], int(r["seed"])) for fs, r in first.items()}
+    clips = {fs: media.rollout(cfg["task"], r["stages"]) for fs, r in first.items()}
     diag, diag_dir = diagnostics if diagnostics else (None, None)
     lead = summary_sentences(results) + [s for s in [animation_sentence(cfg["task"], clips)] if s]
     lead += diagnostics_sentences(diag, cfg["task"]) if diag else []
-    context = {"lead": lead, "cfg": cfg, "table1": Table(*t1.table_cells(groups)),
-               "clips": [(fs, c and Figure(c["name"], f"{fs} seed {first[fs]['seed']}")) for fs, c in clips.items()],
+    context = {"lead": lead, "cfg": cfg, "table1": table1(groups),
+               "verdicts": [(verdict_line(fs, agg), agg["misidentified"]) for fs, agg in groups.items()],
+               "clips": [clip_view(f"{fs}, seed {first[fs]['seed']}", c) for fs, c in clips.items()],
                "returns": Figure(figures.save(returns_figure(groups), media.dir / f"{prefix}_returns.png"),
                                  "true return, learned return and success of PREF and GT (mean ± std over seeds)"),
                "diagnostics": None, "diagnostic_figures": []}
@@ -286,8 +366,10 @@ def write_report(results: dict, directory: Path, diagnostics_dir: Path | None = 
         if clip:
             shutil.copyfile(media.dir / Path(clip["name"]).with_suffix(".png"), directory / f"pref_vs_gt_{slug(fs)}.png")
     cfg = _config(results)
-    md = t1.format_table(results["groups"])
-    (directory / "report.md").write_text(f"# {results['name']}: {cfg['task']}, size {cfg['size']}\n\n" + "\n\n".join(lead) +
-                                         f"\n\n{md}\n\n![returns](returns.png)\n")
+    verdicts = "\n".join(f"- {line}" for line, _ in context["verdicts"])
+    stills = "\n".join(f"![{fs}: PREF | GT, last frames](pref_vs_gt_{slug(fs)}.png)" for fs, c in clips.items() if c)
+    (directory / "report.md").write_text(
+        f"# {results['name']}: {cfg['task']}, size {cfg['size']}\n\n{verdicts}\n\n{t1.format_table(results['groups'], cell=_cell)}"
+        f"\n\n{stills}\n\n![returns](returns.png)\n\n" + "\n\n".join(lead) + "\n")
     return write_page(directory / "report.html", "run.html.j2", f"{results['name']}: {cfg['task']}, size {cfg['size']}",
                       index=False, **context)

@@ -1,8 +1,9 @@
-"""A study's page: sentences made from its numbers (the budget against the paper's, which cell
-groups are misidentified, where PREF does best and worst, the factor's trend, whether EPIC ranks
-the rewards differently on the two distributions), the factor figure with bootstrap intervals,
-Table 1 per cell group, EPIC and KL, the PREF | GT animations of the most and least confused
-cells, the pre-RL screens beside the verdicts, and every cell with a link to its run page."""
+"""A study's page, read at a glance as a run's: a verdict line per cell group, Table 1 per cell
+group, the factor figure with bootstrap intervals, the PREF | GT animations of the most and least
+confused cells, EPIC and KL, every cell with a link to its run page, the pre-RL screens beside the
+verdicts, then sentences made from the numbers (the budget against the paper's, which cell groups
+are misidentified, where PREF does best and worst, the factor's trend, whether EPIC ranks the
+rewards differently on the two distributions)."""
 
 from __future__ import annotations
 
@@ -19,11 +20,12 @@ from misreward.evaluation.verdicts import HIGH_TEST_ACCURACY, MIN_PREFERENCE_MAR
 from misreward.reports import figures
 from misreward.reports.html import Figure, Link, Media, Table, slug, write_page
 from misreward.reports.rounds import rounds_figure
-from misreward.reports.run_report import DIAGNOSTIC_FIGURES, _f, _join, animation_sentence
+from misreward.reports.run_report import DIAGNOSTIC_FIGURES, _f, _join, animation_sentence, clip_view, sig, verdict_line
 from misreward.studies import store
 from misreward.studies.aggregate import fmt_ci, summarize
 
-METRICS = [k for k, _ in COLUMNS] + ["recovered_fraction", "epic_rewl", "epic_rl", "kl", "probe_score", "misidentified"]
+METRICS = [k for k, _ in COLUMNS] + ["random_return", "recovered_fraction", "epic_rewl", "epic_rl", "kl", "probe_score",
+                                     "misidentified"]
 # The paper's budget (Appendix A): every PREF and GT policy trained for 1M RL steps, 3 seeds, and
 # 50 online rounds in the iterative study. A study below it says so above its table.
 PAPER_RL_STEPS, PAPER_SEEDS, PAPER_ROUNDS = 1_000_000, 3, 50
@@ -212,7 +214,7 @@ def animations(df: pd.DataFrame, study: str, media: Media, run_pages: dict[str, 
     picks = [("Most confused", ranked.iloc[0])] + ([("Least confused", ranked.iloc[-1])] if len(ranked) > 1 else [])
     out, clips = [], {}
     for title, r in picks:
-        clip = media.rollout(r["task"], json.loads(r["stages"]), int(r["seed"]))
+        clip = media.rollout(r["task"], json.loads(r["stages"]))
         label = f"{title.lower()} ({r['group']}, seed {int(r['seed'])})"
         clips[label] = clip
         run = run_pages.get(f"{study}/{r['cell']}")
@@ -223,7 +225,7 @@ def animations(df: pd.DataFrame, study: str, media: Media, run_pages: dict[str, 
             figs = [Figure(copied, caption) for key, caption in DIAGNOSTIC_FIGURES if key in files and key != "saliency_gt"
                     if (copied := media.copy(diag_dir / files[key], f"{slug(study)}_{slug(r['cell'])}_{files[key]}"))]
         out.append({"title": f"{title}: {r['group']}, seed {int(r['seed'])}", "sentence": _cell_sentence(r), "link": run,
-                    "gif": clip and Figure(clip["name"], "PREF (left) vs GT (right), same start states"), "figures": figs})
+                    "clip": clip_view(f"{r['group']}, seed {int(r['seed'])}", clip), "figures": figs})
     tasks = set(df["task"])  # what to look for only where every cell is of one task
     return out, animation_sentence(tasks.pop() if len(tasks) == 1 else "", clips)
 
@@ -233,9 +235,27 @@ def _classes(frame: pd.DataFrame) -> list[str]:
     return ["bad" if m > 0 else "" for m in frame["misidentified"]]
 
 
+def sig_ci(r, metric: str) -> str:
+    """``mean [low, high]`` to ``sig``'s digits (just the mean for an interval of zero width, e.g. one seed)."""
+    m, lo, hi = r[metric], r[metric + "_low"], r[metric + "_high"]
+    return sig(m) if np.isnan(m) or np.isclose(lo, hi, rtol=0, atol=1e-9) else f"{sig(m)} [{sig(lo, m)}, {sig(hi, m)}]"
+
+
+def group_verdicts(s: pd.DataFrame) -> list[tuple[str, bool]]:
+    """A verdict line per cell group (``run_report.verdict_line``): misidentified in any seed, the
+    signs and numbers of its means."""
+    out = []
+    for _, r in s.iterrows():
+        means = {k: r[k] for k in [c for c, _ in COLUMNS] + ["random_return"] if k in r}
+        seeds = round(r["misidentified"] * r["n_seeds"])
+        agg = {**means, **verdict(means), "n_seeds": int(r["n_seeds"]), "misidentified_seeds": int(seeds)}
+        out.append((verdict_line(r["group"], agg, seeds > 0), seeds > 0))
+    return out
+
+
 def group_table(s: pd.DataFrame, note: str) -> Table:
     return Table(["group", "seeds"] + [t for _, t in COLUMNS] + ["recovered", "misidentified"],
-                 [[r["group"], r["n_seeds"], *(fmt_ci(r, k) for k, _ in COLUMNS), fmt_ci(r, "recovered_fraction"),
+                 [[r["group"], r["n_seeds"], *(sig_ci(r, k) for k, _ in COLUMNS), sig_ci(r, "recovered_fraction"),
                    f"{r['misidentified'] * r['n_seeds']:.0f}/{r['n_seeds']}"] for _, r in s.iterrows()],
                  classes=_classes(s), caption=note)
 
@@ -315,7 +335,7 @@ def render_study(out: Path, study: str, report_dir: Path, media: Media, run_page
         if "history" in df and (df["history"].fillna("[]") != "[]").any():  # the online loop, round by round
             figs.append(Figure(figures.save(rounds_figure(df, study), media.dir / f"study_{slug(study)}_rounds.png"),
                                "online rounds: mean over seeds per feature set"))
-        context.update(lead=study_sentences(df, s) + ([sentence] if sentence else []), figures=figs,
+        context.update(lead=study_sentences(df, s) + ([sentence] if sentence else []), figures=figs, verdicts=group_verdicts(s),
                        groups=group_table(s, budget_note(df)), epic=epic_table(s), animations=shown,
                        cells=cell_table(df, study, run_pages))
     return write_page(report_dir / f"study_{slug(study)}.html", "study.html.j2", f"Study {study}", **context)
