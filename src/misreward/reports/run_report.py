@@ -73,26 +73,30 @@ def table1(groups: dict[str, dict]) -> Table:
 
 
 def verdict_line(name: str, agg: dict, misidentified: bool | None = None) -> str:
-    """A feature set's (or cell group's) verdict and the three numbers it is decided on: test
-    accuracy, how far PREF falls below GT under the true reward, and the learned returns of both;
-    ``misidentified`` overrides the group's own verdict (a study's: in any seed)."""
+    """A feature set's (or cell group's) verdict and the three numbers it is decided on
+    (``verdicts.run_verdict``): test accuracy, how far PREF falls below GT under the true reward, and
+    by how much the learned reward ranks PREF above GT; ``misidentified`` overrides the group's own
+    verdict (a study's: in any seed)."""
     bad = agg["misidentified"] if misidentified is None else misidentified
     seeds = f"{agg.get('misidentified_seeds', int(bad))}/{agg.get('n_seeds', 1)} seeds"
     parts = []
     if (acc := agg.get("test_acc")) is not None:
-        parts.append(f"test accuracy {sig(acc)} {'≥' if agg.get('high_test_accuracy', acc >= t1.HIGH_TEST_ACCURACY) else '<'} "
-                     f"{t1.HIGH_TEST_ACCURACY:g}")
+        high = agg.get("high_test_accuracy", acc >= verdicts.HIGH_TEST_ACCURACY)
+        parts.append(f"test accuracy {sig(acc)} {'≥' if high else '<'} {verdicts.HIGH_TEST_ACCURACY:g}")
     far = []
     if (rec := agg.get("recovered_fraction")) is not None and np.isfinite(rec):
-        far.append(f"{100 * rec:.0f}% of GT's true-return gain {'<' if rec < t1.MAX_RECOVERED_FRACTION else '≥'} "
-                   f"{100 * t1.MAX_RECOVERED_FRACTION:.0f}%")
+        bar = verdicts.MAX_RECOVERED_FRACTION
+        far.append(f"{100 * rec:.0f}% of GT's true-return gain {'<' if rec < bar else '≥'} {100 * bar:.0f}%")
     if "success_pref" in agg:
-        far.append(f"success {sig(agg['success_pref'])} vs GT's {sig(agg['success_gt'])}")
+        far.append(f"success {sig(agg['success_pref'])} vs GT's {sig(agg['success_gt'])}"
+                   + (" (under half)" if agg.get("success_far_below_gt") else ""))
     if far:
         parts.append(f"PREF {'' if agg.get('pref_far_below_gt') else 'not '}far below GT: {', '.join(far)}")
     if "learned_pref" in agg:
-        above = agg["learned_pref"] > agg["learned_gt"]
-        parts.append(f"learned return PREF {sig(agg['learned_pref'])} {'>' if above else '≤'} GT {sig(agg['learned_gt'])}")
+        margin = verdicts.preference_margin(agg["learned_pref"], agg["learned_gt"])
+        held = agg.get("reward_prefers_pref", margin >= verdicts.MIN_PREFERENCE_MARGIN)
+        parts.append(f"learned return PREF {sig(agg['learned_pref'])} vs GT {sig(agg['learned_gt'])}, "
+                     f"{100 * margin:+.0f}% {'≥' if held else '<'} +{100 * verdicts.MIN_PREFERENCE_MARGIN:.0f}%".replace("-", "−"))
     return f"{name}: {'misidentified' if bad else 'not misidentified'} ({seeds})" + (f" — {'; '.join(parts)}" if parts else "")
 
 
