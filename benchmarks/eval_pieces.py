@@ -31,10 +31,10 @@ def main() -> None:
         found = glob.glob(f"{args.stages}/policies/{h}/config.json") + glob.glob(f"{args.stages}/policies/.{h}.tmp-*/config.json")
         reward = json.load(open(found[0]))["config"]["reward"]
         model = RewardModel.load(args.stages / "rewards" / reward) if reward else None
-        pieces = sorted(glob.glob(f"{args.stages}/policies/{h}/pieces/piece_*.zip") +
-                        glob.glob(f"{args.stages}/policies/.{h}.pieces/piece_*.zip"))
+        pieces = sorted(glob.glob(f"{args.stages}/policies/{h}/pieces/piece_*.pt") +
+                        glob.glob(f"{args.stages}/policies/.{h}.pieces/piece_*.pt"))
         for piece in pieces:
-            policy, cells = load_policy(piece, "sac"), []
+            policy, cells = load_policy(piece), []
             for deterministic in (True, False):
                 torch.manual_seed(10_000)  # as evaluation stages of seed 0 do
                 t = evaluate_policy("reacher", policy_fn(policy, deterministic), args.episodes, seed=10_000)

@@ -138,7 +138,7 @@ def test_train_reward_from_an_initial_model_starts_at_its_weights():
 
 def test_policy_continues_for_the_round_budget(online):
     _, _, row = online
-    policies = [load_policy(Path(e["policy"]) / "policy.zip", "sac") for e in row["history"]]
+    policies = [load_policy(Path(e["policy"]) / "policy.pt") for e in row["history"]]
     assert [p.num_timesteps for p in policies] == [RL_STEPS, RL_STEPS + BUDGET, RL_STEPS + 2 * BUDGET]
     before, after = (torch.cat([t.flatten() for t in p.actor.parameters()]) for p in policies[:2])
     assert not torch.equal(before, after)  # SAC trained on the new reward during the round
@@ -148,9 +148,9 @@ def test_finetune_continues_a_ppo_policy(tmp_path):
     config = RLConfig("ppo", 64, n_envs=2, kwargs={"n_steps": 32, "batch_size": 32, "n_epochs": 1})
     model, _ = train_policy("reacher", config, 0, tmp_path / "a")
     reward = lambda f: -np.abs(f).sum(axis=1)  # noqa: E731 - any learned reward on the features
-    tuned = finetune_policy(tmp_path / "a" / "policy.zip", "reacher", RLConfig("ppo", 64, 2, config.kwargs), 1,
+    tuned = finetune_policy(tmp_path / "a" / "policy.pt", "reacher", RLConfig("ppo", 64, 2, config.kwargs), 1,
                             tmp_path / "b", reward, np.arange(4))
-    assert tuned.num_timesteps == 128 and load_policy(tmp_path / "b" / "policy.zip", "ppo").num_timesteps == 128
+    assert tuned.num_timesteps == 128 and load_policy(tmp_path / "b" / "policy.pt").num_timesteps == 128
     assert not torch.equal(*(torch.cat([t.flatten() for t in m.policy.parameters()]) for m in (model, tuned)))
 
 
@@ -204,7 +204,7 @@ def test_interrupted_loop_resumes_at_the_last_finished_round(online, tmp_path, c
     again = pipeline.run(tiny(iterations=2), tmp_path, "online")["rows"][0]
     assert calls == {"reward": 1, "policy": 1}  # round 2 only
     assert done_times(again["history"])[0] == kept and again["history"] == moved
-    rebuilt, original = (load_policy(Path(d) / "policy.zip", "sac") for d in (moved[2]["policy"], row["history"][2]["policy"]))
+    rebuilt, original = (load_policy(Path(d) / "policy.pt") for d in (moved[2]["policy"], row["history"][2]["policy"]))
     assert all(torch.equal(a, b) for a, b in zip(rebuilt.actor.parameters(), original.actor.parameters()))  # same seeds
 
 

@@ -14,6 +14,7 @@ from misreward import pipeline
 from misreward.artifacts import config_hash, read_json, to_jsonable
 from misreward.errors import MisrewardError
 from misreward.policy.algorithms import RLConfig, finetune_policy, load_policy, train_policy
+from misreward.policy.weights import save_replay_buffer
 
 PPO = {"n_steps": 32, "batch_size": 32, "n_epochs": 1}
 RL = RLConfig("ppo", 192, n_envs=2, kwargs=PPO, chunk_steps=64)  # three pieces of one rollout each
@@ -22,8 +23,8 @@ RL = RLConfig("ppo", 192, n_envs=2, kwargs=PPO, chunk_steps=64)  # three pieces 
 SAC = RLConfig("sac", 900, n_envs=2, kwargs={"learning_starts": 100}, chunk_steps=300)
 
 
-def _params(path, algo="ppo"):
-    return torch.cat([t.flatten() for t in load_policy(path, algo).policy.parameters()])
+def _params(path):
+    return torch.cat([t.flatten() for t in load_policy(path).policy.parameters()])
 
 
 @pytest.fixture(scope="module")
@@ -36,54 +37,54 @@ def test_each_piece_continues_the_last(stage):
     root, done = stage
     pieces = read_json(done / "pieces" / "pieces.json")
     assert [p["num_timesteps"] for p in pieces] == [64, 128, 192]
-    assert load_policy(done / "policy.zip", "ppo").num_timesteps == 192
-    assert torch.equal(_params(done / "policy.zip"), _params(done / "pieces" / "piece_002.zip"))
-    assert not torch.equal(_params(done / "pieces" / "piece_001.zip"), _params(done / "pieces" / "piece_002.zip"))
+    assert load_policy(done / "policy.pt").num_timesteps == 192
+    assert torch.equal(_params(done / "policy.pt"), _params(done / "pieces" / "piece_002.pt"))
+    assert not torch.equal(_params(done / "pieces" / "piece_001.pt"), _params(done / "pieces" / "piece_002.pt"))
     assert read_json(done / "config.json")["config"]["rl"]["chunk_steps"] == 64
     assert not list((root / "policies").glob(".*"))  # the pieces' working folder is gone
 
 
 def test_interrupted_run_resumes_from_its_last_piece_and_matches_an_unbroken_one(stage):
     root, done = stage
-    final = _params(done / "policy.zip")
+    final = _params(done / "policy.pt")
     # As a run killed during its third piece leaves things: two pieces beside an unfinished stage.
     pieces = root / "policies" / f".{done.name}.pieces"
     shutil.copytree(done / "pieces", pieces)
-    (pieces / "piece_002.zip").unlink()
-    first = (pieces / "piece_000.zip").stat().st_mtime_ns
+    (pieces / "piece_002.pt").unlink()
+    first = (pieces / "piece_000.pt").stat().st_mtime_ns
     shutil.rmtree(done)
     again = pipeline.policy_stage(root, "reacher", RL, 0)
-    assert again == done and (again / "pieces" / "piece_000.zip").stat().st_mtime_ns == first
-    assert torch.equal(_params(again / "policy.zip"), final)
+    assert again == done and (again / "pieces" / "piece_000.pt").stat().st_mtime_ns == first
+    assert torch.equal(_params(again / "policy.pt"), final)
 
 
 def test_sac_run_killed_mid_way_resumes_with_its_replay_buffer(tmp_path):
     """A real SIGKILL during the second of three SAC pieces; the rerun trains only what is left."""
     unbroken = pipeline.policy_stage(tmp_path / "unbroken", "reacher", SAC, 0)
-    assert not list((unbroken / "pieces").glob("*.pkl"))  # the stage keeps policies, not buffers
+    assert not list((unbroken / "pieces").glob("replay_buffer_*"))  # the stage keeps policies, not buffers
     root = tmp_path / "killed"
     code = f"from misreward import pipeline; from misreward.policy.algorithms import RLConfig; " \
            f"pipeline.policy_stage({str(root)!r}, 'reacher', RLConfig('sac', 900, 2, {{'learning_starts': 100}}, 300), 0)"
     job = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.DEVNULL)
     pieces = root / "policies" / f".{unbroken.name}.pieces"
     deadline = time.time() + 120
-    while not (pieces / "piece_000.zip").exists() and time.time() < deadline and job.poll() is None:
+    while not (pieces / "piece_000.pt").exists() and time.time() < deadline and job.poll() is None:
         time.sleep(0.02)
     job.kill()
     job.wait()
-    assert (pieces / "replay_buffer_000.pkl").exists() and not (root / "policies" / unbroken.name).exists()
-    first = (pieces / "piece_000.zip").stat().st_mtime_ns
+    assert (pieces / "replay_buffer_000.npz").exists() and not (root / "policies" / unbroken.name).exists()
+    first = (pieces / "piece_000.pt").stat().st_mtime_ns
     again = pipeline.policy_stage(root, "reacher", SAC, 0)
-    assert (again / "pieces" / "piece_000.zip").stat().st_mtime_ns == first
-    assert torch.equal(_params(again / "policy.zip", "sac"), _params(unbroken / "policy.zip", "sac"))
+    assert (again / "pieces" / "piece_000.pt").stat().st_mtime_ns == first
+    assert torch.equal(_params(again / "policy.pt"), _params(unbroken / "policy.pt"))
 
 
 def test_finetune_carries_a_saved_replay_buffer_on(tmp_path):
     model, _ = train_policy("reacher", RLConfig("sac", 200, 2, {"learning_starts": 100}), 0, tmp_path)
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    kept = finetune_policy(tmp_path / "policy.zip", "reacher", RLConfig("sac", 200, 2), 0, tmp_path,
-                           replay_buffer=tmp_path / "buffer.pkl")
-    fresh = finetune_policy(tmp_path / "policy.zip", "reacher", RLConfig("sac", 200, 2), 0, tmp_path)
+    save_replay_buffer(model, tmp_path / "buffer.npz")
+    kept = finetune_policy(tmp_path / "policy.pt", "reacher", RLConfig("sac", 200, 2), 0, tmp_path,
+                           replay_buffer=tmp_path / "buffer.npz")
+    fresh = finetune_policy(tmp_path / "policy.pt", "reacher", RLConfig("sac", 200, 2), 0, tmp_path)
     assert kept.replay_buffer.pos * 2 == 400 and fresh.replay_buffer.pos * 2 == 200
 
 

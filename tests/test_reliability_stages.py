@@ -124,9 +124,9 @@ def test_truncated_policy_of_a_stage_is_one_line_then_rebuilt(tmp_path):
     rl = RLConfig("sac", 200, n_envs=1)
     d = pipeline.policy_stage(tmp_path, "reacher", rl, 0)
     (d / artifacts.MANIFEST_FILE).unlink()  # a stage from before manifests: only a failed load can tell
-    zipped = d / "policy.zip"
-    zipped.write_bytes(zipped.read_bytes()[:500])
-    with pytest.raises(MisrewardError, match="policy.zip.*damaged.*rerun to rebuild it"):
+    weights = d / "policy.pt"
+    weights.write_bytes(weights.read_bytes()[:500])
+    with pytest.raises(MisrewardError, match="policy.pt.*damaged.*no MANIFEST.json.*rerun to rebuild it"):
         pipeline.stage_policy(d)
     again = pipeline.policy_stage(tmp_path, "reacher", rl, 0)
     env = tasks.make("reacher")

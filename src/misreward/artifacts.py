@@ -5,8 +5,10 @@ that needs the same expert or dataset) finds it finished and reuses it.
 Nothing on disk is trusted blindly: a finished stage carries a manifest (each file's size and
 SHA-256, and the config's hash). On reuse the config's hash and the files' sizes are checked
 always, their digests with ``--verify`` (``MISREWARD_VERIFY=1``, inherited by Ray workers) or
-when a load from the stage fails; a stage that fails is moved aside (``.HASH.bad-*``, never
-deleted) and rebuilt. Everything written gets the same mode, that of the umask."""
+when a load from the stage fails (every reader wraps its loads in ``stage_file``); a stage that
+fails is moved aside (``.HASH.bad-*``, never deleted) and rebuilt. A stage without a manifest, or
+holding a pickle-bearing file from an older version (``STALE``: SB3 zips, pickled replay buffers,
+never loaded), fails verification. Everything written gets the same mode, that of the umask."""
 
 from __future__ import annotations
 
@@ -14,10 +16,13 @@ import hashlib
 import json
 import logging
 import os
+import pickle
 import shutil
 import socket
 import tempfile
 import time
+import zipfile
+import zlib
 from contextlib import contextmanager
 from dataclasses import fields, is_dataclass
 from pathlib import Path
@@ -31,6 +36,12 @@ DONE_FILE = "DONE"
 OWNER_FILE = "OWNER"  # "host pid" of the process building a temporary stage directory
 MANIFEST_FILE = "MANIFEST.json"  # {"config_hash", "files": {relative path: {"size", "sha256"}}}
 VERIFY_ENV = "MISREWARD_VERIFY"  # "1": check reused stages' digests, not only their sizes
+# Files of older versions that hold pickles (SB3's policy / checkpoint / piece zips, its pickled
+# replay buffers): never loaded; a stage holding one is stale and is rebuilt.
+STALE = ("*.zip", "*.pkl")
+# What a load of a damaged file raises (numpy's zip and zlib errors, torch's unpickler, plain I/O)
+LOAD_ERRORS = (OSError, ValueError, KeyError, IndexError, TypeError, EOFError, RuntimeError,
+               zipfile.BadZipFile, zlib.error, pickle.UnpicklingError)
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -101,9 +112,15 @@ def write_json(path: Path, data: Any) -> None:
         f.write("\n")
 
 
-def read_json(path: Path) -> Any:
+def _read_json(path: Path) -> Any:
     with open(path) as f:
         return json.load(f)
+
+
+def read_json(path: Path) -> Any:
+    """A JSON file; one of a finished stage's goes through ``stage_file``."""
+    with stage_file(path, Path(path).name):
+        return _read_json(path)
 
 
 def stage_dir(root: Path, stage: str, config: Any) -> Path:
@@ -141,21 +158,25 @@ def verify_requested() -> bool:
 
 def stage_problem(directory: Path, digests: bool = False) -> str | None:
     """What is wrong with a finished stage directory, or None. Always checks that ``config.json``
-    hashes to the directory's name and that the manifest's files exist with their sizes; with
-    ``digests``, their SHA-256 too. A stage built before manifests existed is checked by its config alone."""
+    hashes to the directory's name, that no ``STALE`` file is there and that the manifest's files
+    exist with their sizes; with ``digests``, their SHA-256 too, and a stage without a manifest
+    (built before they existed) fails, being unverifiable; without, it is checked by its config alone."""
     directory = Path(directory)
     try:
-        record = read_json(directory / CONFIG_FILE)
+        record = _read_json(directory / CONFIG_FILE)
         ok = isinstance(record, dict) and config_hash(record.get("config")) == directory.name
     except (OSError, ValueError) as e:
         return f"{CONFIG_FILE} is unreadable ({type(e).__name__})"
     if not ok:
         return f"{CONFIG_FILE} does not hash to the directory's name (edited or damaged)"
+    if stale := next((p for pattern in STALE for p in sorted(directory.rglob(pattern))), None):
+        return (f"it holds {stale.relative_to(directory)}, a pickle-bearing file of an older misreward, "
+                f"which is never loaded")
     try:
-        manifest = read_json(directory / MANIFEST_FILE)
+        manifest = _read_json(directory / MANIFEST_FILE)
         files, named = dict(manifest["files"]), manifest["config_hash"]
-    except FileNotFoundError:
-        return None
+    except FileNotFoundError:  # a stage from before manifests: its files cannot be verified
+        return f"it has no {MANIFEST_FILE}, so its files cannot be verified" if digests else None
     except (OSError, ValueError, KeyError, TypeError):
         return f"{MANIFEST_FILE} is unreadable"
     if named != directory.name:
@@ -183,20 +204,48 @@ def move_aside(directory: Path) -> Path | None:
     return aside
 
 
+class StageLoadError(MisrewardError):
+    """``load_error``'s: the stage was checked already (and moved aside if damaged)."""
+
+
+def owning_stage(path: Path) -> Path | None:
+    """The finished stage directory that holds ``path`` (its folder, or one or two up: a stage's
+    ``pieces/`` and ``checkpoints/``), or None."""
+    for directory in list(Path(path).parents)[:3]:
+        if is_done(directory) and (directory / CONFIG_FILE).exists():
+            return directory
+    return None
+
+
+@contextmanager
+def stage_file(path: Path, what: str) -> Iterator[None]:
+    """Wrap a load of ``path``: when it fails and ``path`` is a finished stage's file, the error is
+    ``load_error``'s (the stage verified, moved aside if damaged, one line saying to rerun); other
+    files' errors go on as they were, for their readers' own messages."""
+    try:
+        yield
+    except StageLoadError:
+        raise
+    except LOAD_ERRORS as e:  # MisrewardError too: a file that loads but fails its reader's checks
+        if (stage := owning_stage(path)) is None:
+            raise
+        raise load_error(stage, what, e) from None
+
+
 def load_error(directory: Path, what: str, error: BaseException) -> MisrewardError:
     """The one-line error for a load from ``directory`` that failed with ``error``. A finished
-    stage is then checked in full: a damaged (or pre-manifest) one is moved aside, so the
+    stage is then checked in full: a damaged (or unverifiable) one is moved aside, so the
     rerun the message asks for rebuilds it; an intact one is left alone."""
     directory = Path(directory)
     reason = f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}".rstrip(": ")
     if not is_done(directory):
-        return MisrewardError(f"cannot load {what} from {directory} ({reason})")
+        return StageLoadError(f"cannot load {what} from {directory} ({reason})")
     problem = stage_problem(directory, digests=True)
-    if problem is None and (directory / MANIFEST_FILE).exists():
-        return MisrewardError(f"cannot load {what} from stage {directory} ({reason}), although its files match their "
+    if problem is None:
+        return StageLoadError(f"cannot load {what} from stage {directory} ({reason}), although its files match their "
                               f"manifest: it was written by an incompatible version; move it aside to rebuild it")
     aside = move_aside(directory)
-    return MisrewardError(f"{what} in stage {directory} is damaged ({problem or reason}); moved it aside to "
+    return StageLoadError(f"{what} in stage {directory} is damaged ({problem}); moved it aside to "
                           f"{aside.name if aside else 'a .bad- sibling'}: rerun to rebuild it")
 
 

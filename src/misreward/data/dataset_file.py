@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from misreward.artifacts import atomic_dir, atomic_file
+from misreward.artifacts import atomic_dir, atomic_file, stage_file
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError, check
 
@@ -127,8 +127,13 @@ def _kind(a: np.ndarray, kinds: str, key: str, path) -> np.ndarray:
 
 
 def load(path: Path | str) -> PreferenceDataset:
-    """Read and validate a dataset file written by ``save``."""
+    """Read and validate a dataset file written by ``save`` (a stage's through ``stage_file``)."""
     path = Path(path)
+    with stage_file(path, f"the preference dataset {path.name}"):
+        return _load(path)
+
+
+def _load(path: Path) -> PreferenceDataset:
     check(path.is_file(), f"dataset file {path} does not exist")
     try:
         with np.load(path, allow_pickle=False) as z:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from misreward.artifacts import atomic_file, is_done, load_error
+from misreward.artifacts import LOAD_ERRORS, StageLoadError, atomic_file, stage_file
 from misreward.errors import MisrewardError, check
 
 
@@ -83,13 +83,13 @@ class Trajectories:
     @staticmethod
     def load(path: Path) -> "Trajectories":
         try:
-            with np.load(path, allow_pickle=False) as z:
+            with stage_file(path, f"trajectories {Path(path).name}"), np.load(path, allow_pickle=False) as z:
                 return Trajectories(z["features"], z["rewards"], [str(c) for c in z["columns"]],
                                     [str(c) for c in z["tags"]], z["source"], z["success"], z["lengths"])
-        except (OSError, KeyError, ValueError) as e:
-            if is_done(Path(path).parent):  # a stage's file: verified, moved aside, rebuilt on rerun
-                raise load_error(Path(path).parent, f"trajectories {Path(path).name}", e) from None
-            raise MisrewardError(f"cannot read trajectories from {path}: {e}") from None
+        except StageLoadError:
+            raise
+        except LOAD_ERRORS as e:
+            raise MisrewardError(f"cannot read trajectories from {path}: {type(e).__name__}: {e}") from None
 
 
 def validate_arrays(features: np.ndarray, rewards: np.ndarray, min_trajectories: int = 2) -> None:

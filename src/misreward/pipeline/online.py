@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from misreward import tasks, teachers
-from misreward.artifacts import read_json, run_stage, write_json
+from misreward.artifacts import read_json, run_stage, stage_file, write_json
 from misreward.data import dataset_file
 from misreward.data.pairs import all_pairs
 from misreward.data.rollouts import rollout
@@ -29,7 +29,7 @@ from misreward.data.trajectories import Trajectories
 from misreward.evaluation.policy_eval import learned_returns
 from misreward.pipeline.config import PipelineConfig, round_config
 from misreward.pipeline.stages import PREFERENCES, offline_preferences, preference_set
-from misreward.policy.algorithms import finetune_policy, load_policy, policy_fn
+from misreward.policy.algorithms import POLICY_FILE, finetune_policy, load_policy, policy_fn
 from misreward.reward.model import RewardModel
 from misreward.reward.train import PreferenceSet, evaluate, train_reward
 
@@ -55,7 +55,7 @@ def round_stage(root: Path, cfg: PipelineConfig, feature_set: str, seed: int, k:
         so_far = training_set(cfg, seed, dataset_dir, offline_reward, earlier)
         old = so_far.trajectories
 
-        policy = load_policy(policy_dir / "policy.zip", config["rl"].algo)
+        policy = load_policy(policy_dir / POLICY_FILE)
         queries = rollout(cfg.task, policy_fn(policy), cfg.online.rollouts, seed=round_seed)
         everything = Trajectories.concatenate([old, queries])
         pairs = all_pairs(len(everything))
@@ -76,7 +76,7 @@ def round_stage(root: Path, cfg: PipelineConfig, feature_set: str, seed: int, k:
         dataset_file.save(grown, out / PREFERENCES)
 
         desc = f"RL round {k} ({config['rl'].algo}, seed {seed})"
-        policy = finetune_policy(policy_dir / "policy.zip", cfg.task, config["rl"], round_seed, out, model.predict, columns, desc)
+        policy = finetune_policy(policy_dir / POLICY_FILE, cfg.task, config["rl"], round_seed, out, model.predict, columns, desc)
         metrics.update(round=k, n_queries=len(queries), rl_steps=config["rl"].steps, rl_timesteps=int(policy.num_timesteps),
                        round_seconds=time.time() - start)
         write_json(out / "metrics.json", metrics)
@@ -93,8 +93,9 @@ def training_set(cfg: PipelineConfig, seed: int, dataset_dir: Path, offline_rewa
     last = max((i for i, d in enumerate(chain) if (d / PREFERENCES).exists()), default=None)
     so_far = offline_preferences(offline_reward, dataset_dir, cfg, seed) if last is None else dataset_file.load(chain[last] / PREFERENCES)
     for d in chain[(last or 0) + 1:]:
-        labels = np.load(d / "labels.npz")
-        so_far = extended(so_far, Trajectories.load(d / "queries.npz"), labels["pairs"], labels["labels"])
+        with stage_file(d / "labels.npz", "the labels labels.npz"), np.load(d / "labels.npz", allow_pickle=False) as z:
+            pairs, labels = z["pairs"], z["labels"]
+        so_far = extended(so_far, Trajectories.load(d / "queries.npz"), pairs, labels)
     return so_far
 
 

@@ -10,14 +10,13 @@ discriminator stage trains PREF on r̂ − λ·logit_D.
 from __future__ import annotations
 
 import shutil
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from misreward import tasks, teachers
-from misreward.artifacts import load_error, read_json, run_stage, stage_dir, write_json
+from misreward.artifacts import read_json, run_stage, stage_dir, stage_file, write_json
 from misreward.data import dataset_file
 from misreward.data.checkpoints import checkpoint_rollouts
 from misreward.data.pairs import all_pairs
@@ -28,7 +27,7 @@ from misreward.errors import check
 from misreward.evaluation.policy_eval import evaluate_policy, summarize
 from misreward.pipeline.config import (DISCRIMINATOR_TRAJECTORIES, SPLITS, PipelineConfig, dataset_config,
                                        discriminator_config, evaluation_config, policy_config, reward_config)
-from misreward.policy.algorithms import RLConfig, load_policy, policy_fn, train_policy
+from misreward.policy.algorithms import POLICY_FILE, RLConfig, load_policy, policy_fn, train_policy
 from misreward.policy.kl_penalty import PenalizedReward
 from misreward.reward import external
 from misreward.reward.discriminator import Discriminator
@@ -82,24 +81,22 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
     return done
 
 
-def stage_policy(policy_dir: Path, file: str = "policy.zip", deterministic: bool = True):
+def stage_policy(policy_dir: Path, file: str = POLICY_FILE, deterministic: bool = True):
     """Action function of a policy stage's final policy (or one of its checkpoints): its mean
     action, or with ``deterministic=False`` actions sampled from it."""
-    try:
+    with stage_file(policy_dir / file, f"the policy {file}"):
         rl = read_json(policy_dir / "config.json")["config"]["rl"]
-        if rl.get("backend") == "population":
-            from misreward.policy.population.stages import load_stage_policy
+    if rl.get("backend") == "population":
+        from misreward.policy.population.stages import load_stage_policy
 
-            check(file == "policy.zip", f"population policy stages keep no checkpoints ({file}); only their final policy")
-            actor = load_stage_policy(policy_dir)
+        check(file == POLICY_FILE, f"population policy stages keep no checkpoints ({file}); only their final policy")
+        actor = load_stage_policy(policy_dir)
 
-            def act(obs):  # sampled with torch's global RNG, as SB3's; one observation gets one action
-                action = actor.act(obs, deterministic)
-                return action[0] if np.ndim(obs) == 1 else action
-            return act
-        return policy_fn(load_policy(policy_dir / file, rl["algo"]), deterministic)
-    except (OSError, ValueError, KeyError, EOFError, RuntimeError, zipfile.BadZipFile) as e:  # truncated or edited
-        raise load_error(policy_dir, f"the policy {file}", e) from None
+        def act(obs):  # sampled with torch's global RNG, as SB3's; one observation gets one action
+            action = actor.act(obs, deterministic)
+            return action[0] if np.ndim(obs) == 1 else action
+        return act
+    return policy_fn(load_policy(policy_dir / file), deterministic)
 
 
 def evaluation_stage(root: Path, task: str, policy_dir: Path, n_episodes: int, seed: int,

@@ -1,27 +1,30 @@
-"""RL with stable-baselines3: PPO and SAC, on the true reward or on a learned one."""
+"""RL with stable-baselines3: PPO and SAC, on the true reward or on a learned one. Models are
+saved as weights and plain data (``policy.weights``), never as SB3's pickle-bearing zips."""
 
 from __future__ import annotations
 
 import json
+import logging
 import time
 from copy import deepcopy
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import gymnasium as gym
-from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from misreward import tasks
-from misreward.artifacts import atomic_file, write_json
+from misreward.artifacts import STALE, write_json
 from misreward.errors import MisrewardError, check
+from misreward.policy.weights import ALGORITHMS, load_policy, load_replay_buffer, save_policy, save_replay_buffer
 from misreward.policy.wrappers import LearnedRewardVecEnv, RewardFn
 from misreward.progress import Progress
 from misreward.threads import torch_threads
 
-ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
+log = logging.getLogger("misreward")
+POLICY_FILE = "policy.pt"  # a policy stage's final model (``policy.weights``)
 # 4 envs and one gradient step per vector step: ~3.5x the env throughput of SAC's defaults on 2
 # cores, and still reaches Reacher success > 0.8 within 120k steps.
 DEFAULT_N_ENVS = {"ppo": 8, "sac": 4}
@@ -101,14 +104,14 @@ class _CheckpointCallback(BaseCallback):
     """Saves the model at ``n`` steps spread evenly over training, the first before any update
     (the near-random initial policy, T-REX's worst demonstrator) and the last at the end."""
 
-    def __init__(self, total: int, n: int, directory: Path):
+    def __init__(self, total: int, n: int, directory: Path, config: "RLConfig"):
         super().__init__()
         self.targets = [round(total * k / (n - 1)) for k in range(n)]
-        self.directory, self.saved = Path(directory), []
+        self.directory, self.saved, self.config = Path(directory), [], config
 
     def _save(self) -> None:
-        name = f"step_{self.num_timesteps:09d}.zip"
-        self.model.save(self.directory / name)
+        name = f"step_{self.num_timesteps:09d}.pt"
+        save_policy(self.model, self.directory / name, self.config.algo, self.config.kwargs)
         self.saved.append({"step": int(self.num_timesteps), "file": f"{self.directory.name}/{name}"})
         self.targets.pop(0)
 
@@ -138,7 +141,7 @@ def make_env(task: str, n_envs: int, seed: int, reward_fn: RewardFn | None = Non
 def train_policy(task: str, config: RLConfig, seed: int, out_dir: Path, reward_fn: RewardFn | None = None,
                  columns=None, desc: str = "RL", checkpoints: int = 0,
                  pieces_dir: Path | None = None) -> tuple[BaseAlgorithm, dict]:
-    """Train a policy with SB3 and save it to ``out_dir/policy.zip``; TensorBoard logs go to
+    """Train a policy with SB3 and save it to ``out_dir/policy.pt``; TensorBoard logs go to
     ``out_dir/tb`` (``rollout/ep_rew_mean`` there is the environment's true return).
     ``checkpoints`` >= 2 also saves that many snapshots to ``out_dir/checkpoints`` (listed in the
     returned info), evenly spaced from the initial policy to the final one.
@@ -148,7 +151,8 @@ def train_policy(task: str, config: RLConfig, seed: int, out_dir: Path, reward_f
     last one, so a run killed after hours loses at most one piece. Every piece after the first
     continues the previous piece's file exactly as ``finetune_policy`` does (fresh envs, reseeded
     with ``seed``), whether or not the run was interrupted, so a resumed run equals an unbroken
-    one. An off-policy algorithm's (SAC's) replay buffer is kept beside the pieces and carried on.
+    one. An off-policy algorithm's (SAC's) replay buffer is kept beside the pieces (``.npz``) and
+    carried on.
     """
     config = config.resolved()
     check(checkpoints == 0 or 2 <= checkpoints <= config.steps, f"checkpoints must be 0 or 2..{config.steps}; got {checkpoints}")
@@ -164,11 +168,11 @@ def train_policy(task: str, config: RLConfig, seed: int, out_dir: Path, reward_f
     model = algo("MlpPolicy", venv, seed=seed, verbose=0, tensorboard_log=str(Path(out_dir) / "tb"), **config.kwargs)
     callbacks = [_ProgressCallback(config.steps, desc)]
     if checkpoints:
-        callbacks.append(_CheckpointCallback(config.steps, checkpoints, Path(out_dir) / "checkpoints"))
+        callbacks.append(_CheckpointCallback(config.steps, checkpoints, Path(out_dir) / "checkpoints", config))
     with torch_threads():
         model.learn(total_timesteps=config.steps, callback=callbacks)
     seconds = time.time() - start
-    model.save(Path(out_dir) / "policy.zip")
+    save_policy(model, Path(out_dir) / POLICY_FILE, config.algo, config.kwargs)
     venv.close()
     info = {"seconds": seconds, "steps_per_second": config.steps / max(seconds, 1e-9), "config": config}
     if checkpoints:
@@ -177,19 +181,24 @@ def train_policy(task: str, config: RLConfig, seed: int, out_dir: Path, reward_f
 
 
 def _piece_file(pieces_dir: Path, k: int) -> Path:
-    return pieces_dir / f"piece_{k:03d}.zip"
+    return pieces_dir / f"piece_{k:03d}.pt"
 
 
 def _buffer_file(pieces_dir: Path, k: int) -> Path:
-    return pieces_dir / f"replay_buffer_{k:03d}.pkl"
+    return pieces_dir / f"replay_buffer_{k:03d}.npz"
 
 
 def _train_in_pieces(task, config: RLConfig, seed, out_dir: Path, reward_fn, columns, desc, pieces_dir: Path):
     pieces = config.pieces()
     pieces_dir.mkdir(parents=True, exist_ok=True)
-    log = pieces_dir / "pieces.json"
+    if stale := [p for pattern in STALE for p in pieces_dir.glob(pattern)]:
+        log.warning("%s holds pieces of an older misreward (%s; pickles, never loaded); training from the start",
+                    pieces_dir, stale[0].name)
+        for p in [pieces_dir / "pieces.json", *stale]:
+            p.unlink(missing_ok=True)
+    record_file = pieces_dir / "pieces.json"
     done = []  # the finished pieces: a prefix of them, each with its file
-    for k, record in enumerate(json.loads(log.read_text()) if log.exists() else []):
+    for k, record in enumerate(json.loads(record_file.read_text()) if record_file.exists() else []):
         if k >= len(pieces) or not _piece_file(pieces_dir, k).exists():
             break
         done.append(record)
@@ -203,33 +212,26 @@ def _train_in_pieces(task, config: RLConfig, seed, out_dir: Path, reward_fn, col
             model = finetune_policy(_piece_file(pieces_dir, k - 1), task, piece, seed, out_dir, reward_fn, columns,
                                     desc=label, replay_buffer=previous if previous.exists() else None)
         if getattr(model, "replay_buffer", None) is not None:  # written before its piece: no piece lacks its buffer
-            with atomic_file(_buffer_file(pieces_dir, k), suffix=".tmp.pkl") as tmp:  # SB3 appends .pkl / .zip
-                model.save_replay_buffer(tmp)
-        with atomic_file(_piece_file(pieces_dir, k), suffix=".tmp.zip") as tmp:
-            model.save(tmp)
-            # The record goes first, so every piece file has one; a record without its file is redone.
-            done.append({"steps": pieces[k], "num_timesteps": int(model.num_timesteps), "seconds": time.time() - start})
-            write_json(log, done)
+            save_replay_buffer(model, _buffer_file(pieces_dir, k))
+        # The record goes first, so every piece file has one; a record without its file is redone.
+        done.append({"steps": pieces[k], "num_timesteps": int(model.num_timesteps), "seconds": time.time() - start})
+        write_json(record_file, done)
+        save_policy(model, _piece_file(pieces_dir, k), config.algo, config.kwargs)
         _buffer_file(pieces_dir, k - 1).unlink(missing_ok=True)
     _buffer_file(pieces_dir, len(pieces) - 1).unlink(missing_ok=True)  # only a next piece would need it
-    model = load_policy(_piece_file(pieces_dir, len(pieces) - 1), config.algo)
-    model.save(out_dir / "policy.zip")
+    model = load_policy(_piece_file(pieces_dir, len(pieces) - 1))
+    save_policy(model, out_dir / POLICY_FILE, config.algo, config.kwargs)
     known = [p.get("seconds") for p in done]
     seconds = sum(known) if all(s is not None for s in known) else None
     return model, {"seconds": seconds, "steps_per_second": config.steps / seconds if seconds else None,
                    "config": config, "pieces": done}
 
 
-def load_policy(path: Path, algo: str, **kwargs) -> BaseAlgorithm:
-    """A saved SB3 model on the CPU; ``kwargs`` (e.g. ``env``) go to SB3's ``load``."""
-    return ALGORITHMS[algo].load(Path(path), device="cpu", **kwargs)
-
-
 def finetune_policy(path: Path, task: str, config: RLConfig, seed: int, out_dir: Path,
                     reward_fn: RewardFn | None = None, columns=None, desc: str = "RL fine-tune",
                     replay_buffer: Path | None = None) -> BaseAlgorithm:
     """Continue training the policy saved at ``path`` for ``config.steps`` more steps, on a (new)
-    learned reward, and save it to ``out_dir/policy.zip``.
+    learned reward, and save it to ``out_dir/policy.pt``.
 
     The timestep counter, networks and optimiser states carry on (SB3 rounds the steps up to whole
     vector steps, PPO to whole rollouts of ``n_steps`` x ``n_envs``). SAC's replay buffer is not
@@ -238,13 +240,13 @@ def finetune_policy(path: Path, task: str, config: RLConfig, seed: int, out_dir:
     """
     config = config.resolved()
     venv = make_env(task, config.n_envs, seed, reward_fn, columns)
-    model = load_policy(path, config.algo, env=venv, tensorboard_log=str(Path(out_dir) / "tb"))
+    model = load_policy(path, env=venv, tensorboard_log=str(Path(out_dir) / "tb"))
     if replay_buffer is not None:
-        model.load_replay_buffer(replay_buffer)
+        load_replay_buffer(model, replay_buffer)
     model.set_random_seed(seed)
     with torch_threads():
         model.learn(total_timesteps=config.steps, callback=_ProgressCallback(config.steps, desc), reset_num_timesteps=False)
-    model.save(Path(out_dir) / "policy.zip")
+    save_policy(model, Path(out_dir) / POLICY_FILE, config.algo, config.kwargs)
     venv.close()
     return model
 

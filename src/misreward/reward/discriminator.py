@@ -4,7 +4,6 @@ trains it; ``policy.kl_penalty`` subtracts λ times its logit from the learned r
 
 from __future__ import annotations
 
-import pickle
 from pathlib import Path
 from typing import Sequence
 
@@ -12,7 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from misreward.artifacts import atomic_file
+from misreward.artifacts import LOAD_ERRORS, StageLoadError, atomic_file, stage_file
 from misreward.errors import MisrewardError, check
 from misreward.threads import torch_threads
 
@@ -55,12 +54,15 @@ class Discriminator:
     def load(directory: Path) -> "Discriminator":
         path = Path(directory) / DISCRIMINATOR_FILE
         try:
-            d = torch.load(path, weights_only=True)
-            disc = Discriminator(d["dim"], d["hidden"], d["mean"], d["std"])
-            disc.net.load_state_dict(d["state"])
+            with stage_file(path, "the discriminator"):  # a stage's: verified, moved aside if damaged
+                d = torch.load(path, weights_only=True)
+                disc = Discriminator(d["dim"], d["hidden"], d["mean"], d["std"])
+                disc.net.load_state_dict(d["state"])
+        except StageLoadError:
+            raise
         except FileNotFoundError:
             raise MisrewardError(f"no discriminator in {directory}; expected {DISCRIMINATOR_FILE}") from None
-        except (KeyError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
+        except LOAD_ERRORS as e:
             raise MisrewardError(f"corrupt discriminator in {path} ({type(e).__name__}); delete its stage to retrain") from None
         disc.net.eval()
         return disc

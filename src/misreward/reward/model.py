@@ -7,7 +7,6 @@ training data's mean and standard deviation, stored in the model so it works on 
 from __future__ import annotations
 
 import json
-import pickle
 from pathlib import Path
 from typing import Sequence
 
@@ -15,7 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from misreward.artifacts import atomic_file, is_done, load_error, write_json
+from misreward.artifacts import LOAD_ERRORS, StageLoadError, atomic_file, stage_file, write_json
 from misreward.errors import MisrewardError, check
 
 MODEL_FILE, META_FILE = "reward_model.pt", "reward_model.json"
@@ -86,20 +85,19 @@ class RewardModel(nn.Module):
         check(directory.is_dir(), f"{directory} is not a reward model directory (written by 'misreward reward train'); "
                                   f"pass the directory that holds {META_FILE} and {MODEL_FILE}")
         try:
-            meta = json.loads((directory / META_FILE).read_text())
-            names, hidden = meta["feature_names"], meta["hidden"]
-            check(isinstance(names, list) and isinstance(hidden, list) and all(isinstance(h, int) and h > 0 for h in hidden),
-                  f"{META_FILE} needs a list of feature names and a list of positive hidden sizes")
-            model = RewardModel(names, hidden, output_bias=meta.get("output_bias", True))
-            model.load_state_dict(torch.load(directory / MODEL_FILE, weights_only=True))
-        except FileNotFoundError as e:
-            if is_done(directory):  # a stage whose file went missing: verified, moved aside, rebuilt on rerun
-                raise load_error(directory, "the reward model", e) from None
+            with stage_file(directory / MODEL_FILE, "the reward model"):  # a stage's: verified, moved aside if damaged
+                meta = json.loads((directory / META_FILE).read_text())
+                names, hidden = meta["feature_names"], meta["hidden"]
+                check(isinstance(names, list) and isinstance(hidden, list) and all(isinstance(h, int) and h > 0 for h in hidden),
+                      f"{META_FILE} needs a list of feature names and a list of positive hidden sizes")
+                model = RewardModel(names, hidden, output_bias=meta.get("output_bias", True))
+                model.load_state_dict(torch.load(directory / MODEL_FILE, weights_only=True))
+        except StageLoadError:
+            raise
+        except FileNotFoundError:
             raise MisrewardError(f"no reward model in {directory}; expected {META_FILE} and {MODEL_FILE} "
                                  f"(written by 'misreward reward train')") from None
-        except (OSError, ValueError, KeyError, TypeError, RuntimeError, EOFError, pickle.UnpicklingError) as e:
-            if is_done(directory):
-                raise load_error(directory, "the reward model", e) from None
+        except LOAD_ERRORS as e:
             raise MisrewardError(f"corrupt reward model in {directory} ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); "
                                  f"retrain it") from None
         model.eval()

@@ -5,7 +5,6 @@ and saved member policies.
 
 from __future__ import annotations
 
-import pickle
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Callable, Sequence
@@ -15,6 +14,7 @@ import numpy as np
 import torch
 
 from misreward import tasks
+from misreward.artifacts import LOAD_ERRORS, StageLoadError, stage_file
 from misreward.errors import MisrewardError, check
 from misreward.policy.population.batched import BatchedMLP
 from misreward.policy.wrappers import RewardFn
@@ -147,10 +147,13 @@ class MemberEnvs:
 def load_record(path: Path) -> dict:
     """A saved member policy's record (tensors only: loadable with ``weights_only``)."""
     try:
-        return torch.load(Path(path), weights_only=True)
+        with stage_file(path, f"the population policy {Path(path).name}"):  # a stage's: verified, moved aside if damaged
+            return torch.load(Path(path), weights_only=True)
+    except StageLoadError:
+        raise
     except FileNotFoundError:
         raise MisrewardError(f"no population policy at {path}; train the stage first") from None
-    except (RuntimeError, EOFError, KeyError, pickle.UnpicklingError) as e:
+    except LOAD_ERRORS as e:
         raise MisrewardError(f"corrupt population policy at {path} ({type(e).__name__}); delete its stage and retrain it") from None
 
 

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from misreward import tasks
-from misreward.artifacts import atomic_file, is_done, read_json, run_stage, stage_dir, write_json
+from misreward.artifacts import atomic_file, is_done, read_json, run_stage, stage_dir, stage_file, write_json
 from misreward.errors import MisrewardError, check
 from misreward.policy.stage_config import policy_config
 from misreward.policy.algorithms import RLConfig
@@ -101,10 +101,11 @@ def train_population(jobs: list[PolicyJob], desc: str = "RL population") -> list
 def load_stage_policy(policy_dir: Path) -> MemberPolicy:
     """A population stage's policy (SAC or PPO): ``.policy_fns()`` gives deterministic and stochastic actions."""
     path = Path(policy_dir) / POLICY_FILE
-    record = load_record(path)
-    if record.get("format") not in POLICIES:
-        raise MisrewardError(f"{path} is no population policy (format {record.get('format')!r}); delete its stage and retrain it")
-    return POLICIES[record["format"]](record)
+    with stage_file(path, f"the population policy {POLICY_FILE}"):
+        record = load_record(path)
+        if record.get("format") not in POLICIES:
+            raise MisrewardError(f"{path} is no population policy (format {record.get('format')!r}); delete its stage and retrain it")
+        return POLICIES[record["format"]](record)
 
 
 def _piece(pieces_dir: Path, k: int) -> Path:
@@ -160,7 +161,7 @@ def _train(jobs: list[PolicyJob], rl: RLConfig, desc: str) -> None:
     buffered = rl.algo == "sac"  # PPO's rollouts are used up within a piece: nothing else to carry
     if start:
         population.load_members([{**torch.load(_piece(job.pieces_dir, start - 1), weights_only=True),
-                                  **({"buffer": dict(np.load(_buffer(job.pieces_dir, start - 1)))} if buffered else {})}
+                                  **({"buffer": dict(np.load(_buffer(job.pieces_dir, start - 1), allow_pickle=False))} if buffered else {})}
                                  for job in jobs])
     with Progress(sum(pieces[start:]), f"{desc} ({len(jobs)} {rl.algo} policies, {jobs[0].task})", "step") as bar:
         for k in range(start, len(pieces)):
