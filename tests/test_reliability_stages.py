@@ -113,7 +113,7 @@ def test_a_reward_model_that_fails_to_load_in_a_stage_is_moved_aside_and_rebuilt
     d = artifacts.run_stage(tmp_path, "rewards", {"r": 1}, build)
     pt = d / "reward_model.pt"
     pt.write_bytes(b"\0" * pt.stat().st_size)  # same size: the cheap check passes, the load fails
-    with pytest.raises(MisrewardError, match="damaged.*moved it aside.*rerun to rebuild it"):
+    with pytest.raises(MisrewardError, match="damaged.*moved it aside.*rerun the run or study that made it to rebuild it"):
         RewardModel.load(d)
     assert not d.exists()
     assert artifacts.run_stage(tmp_path, "rewards", {"r": 1}, build) == d and len(builds) == 2
@@ -126,7 +126,7 @@ def test_truncated_policy_of_a_stage_is_one_line_then_rebuilt(tmp_path):
     (d / artifacts.MANIFEST_FILE).unlink()  # a stage from before manifests: only a failed load can tell
     weights = d / "policy.pt"
     weights.write_bytes(weights.read_bytes()[:500])
-    with pytest.raises(MisrewardError, match="policy.pt.*damaged.*no MANIFEST.json.*rerun to rebuild it"):
+    with pytest.raises(MisrewardError, match="policy.pt.*damaged.*no MANIFEST.json.*rerun the run or study that made it to rebuild it"):
         pipeline.stage_policy(d)
     again = pipeline.policy_stage(tmp_path, "reacher", rl, 0)
     env = tasks.make("reacher")
@@ -286,7 +286,7 @@ def test_a_damaged_trajectory_file_in_a_stage_is_moved_aside_with_advice_that_wo
                      np.zeros(2), np.zeros(2, bool), np.full(2, 3))
     stage = artifacts.run_stage(tmp_path, "datasets", {"a": 1}, lambda out: t.save(out / "test.npz"))
     (stage / "test.npz").write_bytes(b"not a zip")
-    with pytest.raises(MisrewardError, match="moved it aside.*rerun to rebuild it"):
+    with pytest.raises(MisrewardError, match="moved it aside.*rerun the run or study that made it to rebuild it"):
         Trajectories.load(stage / "test.npz")
     assert not stage.exists() and list(tmp_path.glob("datasets/.*.bad-*"))
     rebuilt = artifacts.run_stage(tmp_path, "datasets", {"a": 1}, lambda out: t.save(out / "test.npz"))

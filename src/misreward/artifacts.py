@@ -238,6 +238,8 @@ def load_error(directory: Path, what: str, error: BaseException) -> MisrewardErr
     rerun the message asks for rebuilds it; an intact one is left alone."""
     directory = Path(directory)
     reason = f"{type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''}".rstrip(": ")
+    if isinstance(error, pickle.UnpicklingError):  # torch's own words advise loading it anyway
+        reason = "it holds pickled Python objects beyond weights, which are never loaded"
     if not is_done(directory):
         return StageLoadError(f"cannot load {what} from {directory} ({reason})")
     problem = stage_problem(directory, digests=True)
@@ -246,7 +248,7 @@ def load_error(directory: Path, what: str, error: BaseException) -> MisrewardErr
                               f"manifest: it was written by an incompatible version; move it aside to rebuild it")
     aside = move_aside(directory)
     return StageLoadError(f"{what} in stage {directory} is damaged ({problem}); moved it aside to "
-                          f"{aside.name if aside else 'a .bad- sibling'}: rerun to rebuild it")
+                          f"{aside.name if aside else 'a .bad- sibling'}: rerun the run or study that made it to rebuild it")
 
 
 def run_stage(root: Path, stage: str, config: Any, build: Callable[[Path], None]) -> Path:

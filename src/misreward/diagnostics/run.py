@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from misreward import tasks
-from misreward.artifacts import read_json, write_json
+from misreward.artifacts import atomic_dir, read_json, write_json
 from misreward.data.trajectories import Trajectories
 from misreward.threads import torch_threads
 from misreward.diagnostics.behaviours import behaviour_figure, behaviour_probe, behaviour_table
@@ -188,19 +188,20 @@ def diagnose_run(run_dir, out=None, seed: int = 0, kl_trajectories: int = 50, ep
         missing += [f"stages.{k}" for k in ("dataset", "reward", "pref_eval", "gt_eval") if k not in row.get("stages", {})]
         check(not missing, f"row {i} of {path} lacks {', '.join(missing)}; rerun the pipeline to rewrite it")
     spec = tasks.get(task)
-    out = Path(out) if out is not None else run_dir / "diagnostics"
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    diagnosed = []
-    for row in rows:
-        prefix = f"{row['feature_set']}_seed{row['seed']}".replace("/", "_").replace("+", "_")
-        log.info("diagnosing %s", prefix)
-        diagnosed.append(diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap,
-                                      probe_episodes=probe_episodes))
-    report = {"run": results.get("name", run_dir.name), "task": task, "rows": diagnosed,
-              "seconds": time.perf_counter() - t0}
-    write_json(out / "diagnostics.json", report)
-    (out / "diagnostics.md").write_text(markdown(report))
+    final = Path(out) if out is not None else run_dir / "diagnostics"
+    # built whole in a temporary sibling and swapped in: a kill leaves the previous diagnostics as they were
+    with atomic_dir(final, "diagnostics.json", "diagnostics") as out:
+        t0 = time.perf_counter()
+        diagnosed = []
+        for row in rows:
+            prefix = f"{row['feature_set']}_seed{row['seed']}".replace("/", "_").replace("+", "_")
+            log.info("diagnosing %s", prefix)
+            diagnosed.append(diagnose_row(row, spec, out, prefix, seed, kl_trajectories, epic_samples, bootstrap,
+                                          probe_episodes=probe_episodes))
+        report = {"run": results.get("name", run_dir.name), "task": task, "rows": diagnosed,
+                  "seconds": time.perf_counter() - t0}
+        write_json(out / "diagnostics.json", report)
+        (out / "diagnostics.md").write_text(markdown(report))
     return report
 
 

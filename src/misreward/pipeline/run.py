@@ -194,7 +194,7 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
     ``workers`` > 1 builds independent stages (the seeds' GT and PREF policies, their rewards and
     evaluations) in that many processes at once, and splits populations over them; the results are
     the same stages, so the same numbers."""
-    root = Path(root)
+    root = Path(root).absolute()  # results.json names stages by absolute paths: readable from any directory
     stages = root / "stages"
     check_run(cfg)
     check(int(workers) == workers >= 1, f"workers must be an integer >= 1; got {workers}")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import jinja2
 
-from misreward.artifacts import read_json
+from misreward.artifacts import StageLoadError, atomic_dir, read_json
 from misreward.errors import check
 from misreward.reports.rollouts import try_gif
 from misreward.studies import store
@@ -93,8 +93,6 @@ def render_run(run_dir: Path, report_dir: Path, media: Media, name: str, diagnos
 def render(root, report_dir=None, gifs: bool = True, diagnose: bool = False) -> Path:
     """Pages for every study (``root/results``) and run (``root/runs/**/results.json``) under
     ``root``; ``root`` may also be one run directory. Returns ``index.html``."""
-    from misreward.reports.study_report import render_study
-
     root = Path(root)
     check(root.exists(), f"{root} does not exist; pass a results root (misreward_runs) or a run directory")
     if (root / "results.json").exists() and not (root / "results").is_dir():
@@ -104,15 +102,29 @@ def render(root, report_dir=None, gifs: bool = True, diagnose: bool = False) -> 
         names = {d: d.relative_to(root / "runs").as_posix() for d in run_dirs}
     study_names = store.studies(root) if (root / "results").is_dir() else []
     check(run_dirs or study_names, f"nothing to report under {root}: no runs/**/results.json and no results/<study>/")
-    report_dir = Path(report_dir) if report_dir else root / "report"
-    report_dir.mkdir(parents=True, exist_ok=True)
+    final = Path(report_dir) if report_dir else root / "report"
+    # built whole in a temporary sibling and swapped in (a kill leaves the previous report as it
+    # was); the previous report's media come along, so its rendered GIFs are reused
+    with atomic_dir(final, "index.html", "a misreward report") as report_dir:
+        if (final / "media").is_dir():
+            shutil.copytree(final / "media", report_dir / "media")
+        _render_into(root, report_dir, run_dirs, names, study_names, gifs, diagnose)
+    return final / "index.html"
+
+
+def _render_into(root: Path, report_dir: Path, run_dirs: list, names: dict, study_names: list, gifs: bool,
+                 diagnose: bool) -> None:
+    from misreward.reports.study_report import render_study
+
     media = Media(report_dir, gifs)
     run_pages = {}
     for d in run_dirs:
         try:
             run_pages[names[d]] = render_run(d, report_dir, media, names[d], diagnose).name
+        except StageLoadError:  # a damaged stage (moved aside): say so, not that results.json is unreadable
+            raise
         except (KeyError, ValueError, TypeError) as e:
             log.warning("skipping run %s: cannot read its results.json (%s: %s)", d, type(e).__name__, e)
     study_pages = {s: render_study(root, s, report_dir, media, run_pages).name for s in study_names}
-    return write_page(report_dir / "index.html", "index.html.j2", f"misreward report: {root.resolve().name}", index=False,
-                      studies=list(study_pages.items()), runs=list(run_pages.items()))
+    write_page(report_dir / "index.html", "index.html.j2", f"misreward report: {root.resolve().name}", index=False,
+               studies=list(study_pages.items()), runs=list(run_pages.items()))

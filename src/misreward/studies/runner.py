@@ -405,7 +405,7 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
     study = get_study(study) if isinstance(study, str) else study
     check_value("workers", workers)
     check_value("cpus_per_cell", cpus_per_cell)
-    out = Path(out)
+    out = Path(out).absolute()  # rows name stages by absolute paths: readable from any directory
     cells = build_cells(study, preset, task, seeds, base, overrides, settings)
     diag = {} if diagnostics is True else (diagnostics or None)
     if not screen:  # a screen adds no rows, so the study's cells stay as they were
