@@ -158,20 +158,24 @@ def test_a_saved_member_acts_with_its_mean_or_clipped_samples():
     assert np.array_equal(actor.policy_fns(seed=0)[1](obs), sampled)  # seeded
 
 
-def test_training_is_sb3s_training_given_the_same_weights_noise_env_seeds_and_minibatch_order(monkeypatch):
-    # End to end, on real Reacher: 2 rollouts of 40 steps x 2 envs (a 50-step time limit inside the
-    # second), 2 epochs of 3 minibatches (32, 32, 16) each. Only the random streams are shared with
-    # SB3's (its global torch noise, its env seeds, its minibatch orders); the rest is ours and SB3's own.
-    kwargs = {"n_steps": 40, "batch_size": 32, "n_epochs": 2, "learning_rate": 1e-3, "policy_kwargs": {"net_arch": [16]}}
+@pytest.mark.parametrize("task, n_steps", [("reacher", 40), ("itch_scratching", 120)])
+def test_training_is_sb3s_training_given_the_same_weights_noise_env_seeds_and_minibatch_order(monkeypatch, task, n_steps):
+    # End to end, on the real task: 2 rollouts of n_steps x 2 envs (the time limit, Reacher's 50 or
+    # Itch's 200 steps, inside the second), 2 epochs of minibatches of 32 (the last one shorter).
+    # Only the random streams are shared with SB3's (its global torch noise, its env seeds, its
+    # minibatch orders); the rest is ours and SB3's own. Itch: its 30 observations and 7 actions.
+    kwargs = {"n_steps": n_steps, "batch_size": 32, "n_epochs": 2, "learning_rate": 1e-3, "policy_kwargs": {"net_arch": [16]}}
     import misreward.policy.population.ppo as ppo_module
-    pop = Population("reacher", PPOSettings.from_kwargs(kwargs), [Member(0)], 2)
-    model = PPO("MlpPolicy", make_env("reacher", 2, 0), seed=0, device="cpu", **kwargs)
+    pop = Population(task, PPOSettings.from_kwargs(kwargs), [Member(0)], 2)
+    model = PPO("MlpPolicy", make_env(task, 2, 0), seed=0, device="cpu", **kwargs)
     _copy_into_sb3(pop.agent, model.policy)
-    probe = np.random.default_rng(1).normal(size=(5, 10)).astype(np.float32)
+    probe = np.random.default_rng(1).normal(size=(5, pop.obs_dim)).astype(np.float32)
     seeds = [int(s) for s in np.random.SeedSequence([0, 0, 3]).generate_state(2)]  # ours (MemberEnvs)
     model.env._seeds = seeds
-    orders = [np.random.default_rng(i).permutation(80) for i in range(4)]  # 2 rollouts x 2 epochs
-    sb3_orders, our_orders = iter(orders), iter([(o % 40) * 2 + o // 40 for o in orders])  # env-major vs step-major
+    size = 2 * n_steps
+    orders = [np.random.default_rng(i).permutation(size) for i in range(4)]  # 2 rollouts x 2 epochs
+    sb3_orders = iter(orders)  # SB3 flattens env-major, ours step-major
+    our_orders = iter([(o % n_steps) * 2 + o // n_steps for o in orders])
     monkeypatch.setattr(np.random, "permutation", lambda n: next(sb3_orders))
 
     class Orders:
@@ -181,10 +185,11 @@ def test_training_is_sb3s_training_given_the_same_weights_noise_env_seeds_and_mi
     monkeypatch.setattr(ppo_module.np.random, "default_rng", lambda *a: Orders())
     monkeypatch.setattr(ppo_module, "noise", lambda gens, shape: torch.randn(shape)[None])  # SB3's global stream
     torch.manual_seed(7)
-    model.learn(150)  # whole rollouts: 160 steps
+    model.learn(2 * size - 10)  # whole rollouts: 2 of them
     torch.manual_seed(7)
-    pop.train(150)
-    assert model.num_timesteps == pop.num_timesteps == 160
+    pop.train(2 * size - 10)
+    assert model.num_timesteps == pop.num_timesteps == 2 * size
+    assert model.rollout_buffer.episode_starts.sum() == 2  # each env's time limit fell inside
     actor = GaussianActor(pop.agent.policy_record(0, pop.low, pop.high))
     assert np.allclose(actor.act(probe), model.policy.predict(probe, deterministic=True)[0], atol=1e-5)
     with torch.no_grad():
