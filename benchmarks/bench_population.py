@@ -14,14 +14,14 @@ are per CPU-second of this process (one torch thread, envs stepped in-process), 
 shared with other jobs still gives comparable figures; wall-clock rates are printed beside.
 
 ``--fidelity`` instead trains the same configs both ways for ``--sac-steps`` / ``--ppo-steps``
-(SAC: the ``population`` recipe's width and learning rate; PPO: Feeding's preset; seeds
+(SAC: the ``population`` recipe's width and learning rate; PPO: Feeding's preset, or Itch Scratching's with ``--ppo-task itch_scratching``; seeds
 ``--seeds``, true reward; each SB3 seed and the population in its own process) and prints each final deterministic policy's true return and success on the same
 evaluation episodes: mean ± std over seeds, per seed, and the training's CPU time.
 
     python benchmarks/bench_population.py [--algos sac ppo] [--ks 1 3 9] [--updates 300] [--widths 100 256]
                                           [--ppo-rollouts 2] [--ppo-n-steps 256]
     python benchmarks/bench_population.py --fidelity [--algos sac ppo] [--sac-steps 120000] [--ppo-steps 1000000]
-                                          [--seeds 0 1 2] [--episodes 50]
+                                          [--ppo-task feeding] [--seeds 0 1 2] [--episodes 50]
 """
 
 import argparse
@@ -141,9 +141,12 @@ def main():
     # the population recipe's: the config that a preset switches to when this check holds
     ap.add_argument("--sac-lr", type=float, default=recipes.rl_recipe("population", "sac")["kwargs"]["learning_rate"])
     ap.add_argument("--ppo-steps", type=int, default=1_000_000)
+    ap.add_argument("--ppo-task", default=TASKS["ppo"], choices=["feeding", "itch_scratching"],
+                    help="PPO's task (both assistive tasks' preset PPO is the paper's)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--episodes", type=int, default=50)
     args = ap.parse_args()
+    TASKS["ppo"] = args.ppo_task  # before the worker processes fork
     print(f"machine: {machine()}; load average {os.getloadavg()[0]:.1f} at the start", flush=True)
     if args.fidelity:
         for algo in args.algos:

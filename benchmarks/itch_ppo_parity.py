@@ -90,7 +90,8 @@ def part_training(n_steps: int, epochs: int) -> None:
     rb = model.rollout_buffer
     print(f"training, 2 rollouts of {n_steps} x {N_ENVS}, {epochs} epochs ({int(rb.episode_starts.sum())} timeouts in the "
           f"second): {gaps(outputs(pop, probe), outputs(model, probe))}; bootstrapped rewards "
-          f"{np.abs(pop.buffer.data['reward'][:, 0] - rb.rewards).max():.1e}")
+          f"{np.abs(pop.buffer.data['reward'][:, 0] - rb.rewards).max():.1e}, observations of the second rollout "
+          f"{np.abs(pop.buffer.data['obs'][:, 0] - rb.observations.reshape(N_ENVS, n_steps, -1).swapaxes(0, 1)).max():.1e}")
     path = Path("/tmp") / f"itch_ppo_parity_{id(model)}.zip"
     model.save(path)  # SB3's next piece (policy.algorithms.finetune_policy): load, reseed with the seed, learn on
     model = PPO.load(path, env=make_env(TASK, N_ENVS, 0), device="cpu")
