@@ -87,3 +87,4 @@ def test_saturation_ratio_and_provisional():
     assert v.provisional(1, 3) == ["1 of 3 seeds"] and v.provisional(3, 3) == []
     assert v.provisional(3, 3, below_budget=True, cells_missing=True) == ["budget below the paper's",
                                                                           "some of the paper's cells not run"]
+    assert v.provisional(3, 3, rerun="a weak GT") == ["to re-run: a weak GT"]

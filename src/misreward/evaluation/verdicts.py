@@ -109,9 +109,10 @@ def finding_verdict(outcome: str | None, *, saturated: bool = False, floor: bool
 
 
 def provisional(seeds_ours: int | None, seeds_paper: int | None, below_budget: bool = False,
-                cells_missing: bool = False) -> list[str]:
+                cells_missing: bool = False, rerun: str | None = None) -> list[str]:
     """Why a verdict is provisional (empty: it is not): fewer seeds than the paper's, a budget below
-    the paper's (RL steps or data), or some of the paper's cells not run."""
+    the paper's (RL steps or data), some of the paper's cells not run, or a reason to re-run it
+    (``rerun``: e.g. a GT too weak to compare PREF with)."""
     why = []
     if seeds_ours is not None and seeds_paper is not None and seeds_ours < seeds_paper:
         why.append(f"{seeds_ours} of {seeds_paper} seeds")
@@ -119,4 +120,6 @@ def provisional(seeds_ours: int | None, seeds_paper: int | None, below_budget: b
         why.append("budget below the paper's")
     if cells_missing:
         why.append("some of the paper's cells not run")
+    if rerun:
+        why.append(f"to re-run: {rerun}")
     return why

@@ -118,7 +118,8 @@ def judge(rec: dict, paper: dict, studies: dict) -> dict:
     if verdict == "inconclusive" and not (sat or inp.get("floor")):
         basis.append("another recipe than the paper's, not ruled out")
     why = [] if verdict == "not run" else V.provisional(rec["seeds"]["ours"], rec["seeds"]["paper"],
-                                                        rec["budget"]["below_paper"], bool(inp.get("cells_missing")))
+                                                        rec["budget"]["below_paper"], bool(inp.get("cells_missing")),
+                                                        inp.get("rerun"))
     return {"outcome": outcome, "basis": basis, "verdict": verdict, "provisional": why}
 
 
