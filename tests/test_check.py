@@ -105,6 +105,21 @@ def two_columns(features):
     return features[:, :2]
 
 
+def exits(features):
+    raise SystemExit(3)
+
+
+def strings(features):
+    return np.array(["high"] * len(features))
+
+
+class Raises(torch.nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if bool((x > -1e9).all()):
+            raise ValueError("this reward refuses every input")
+        return x[:, 0]
+
+
 @pytest.mark.parametrize("reward, message", [
     ("test_check:two_arguments", "it must take one argument, a (T, D) array"),
     ("test_check:two_columns", "returned shape (20, 2) for a (20, D) feature array"),
@@ -112,11 +127,17 @@ def two_columns(features):
     ("no_such_reward_module:fn", "cannot import 'no_such_reward_module'"),
     ("SCRIPT3", "takes 3 input features but the selected task features have 4"),
     ("no/such/file.pt", "is neither a model directory, a TorchScript file nor"),
+    ("test_check:exits", "called sys.exit(3)"),
+    ("test_check:strings", "returned <U4 values"),
+    ("SCRIPT_RAISES", "this reward refuses every input"),
 ])
 def test_bad_rewards_fail_in_one_line_before_any_rl(reward, message, tmp_path, capsys, monkeypatch):
     if reward == "SCRIPT3":
         reward = str(tmp_path / "width3.pt")
         torch.jit.save(torch.jit.script(torch.nn.Linear(3, 1)), reward)
+    if reward == "SCRIPT_RAISES":
+        reward = str(tmp_path / "raises.pt")
+        torch.jit.save(torch.jit.script(Raises()), reward)
     monkeypatch.chdir(REPO)
     assert cli.main(["check", "--task", TASK, "--reward", reward, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err

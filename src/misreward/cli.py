@@ -61,6 +61,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"misreward: error: {_one_line(e)} (-v for the traceback)" if isinstance(e, OSError) else
               f"misreward: error: {e}", file=sys.stderr)
         return 2
+    except SystemExit as e:  # argparse exits before func: this one is a user's task or reward module's
+        print(f"misreward: error: code outside misreward (a task or reward module) called sys.exit({e.code!r}) during "
+              f"{args.command}; remove the call from that module", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         kept = "; finished stages are kept and reused on rerun" if args.command in STAGE_COMMANDS else ""
         print(f"misreward: interrupted{kept}", file=sys.stderr)

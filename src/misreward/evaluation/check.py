@@ -27,10 +27,12 @@ from misreward.diagnostics.saliency import SelectColumns, saliency_summary
 from misreward.errors import MisrewardError, check
 from misreward.evaluation.policy_eval import learned_returns
 from misreward.evaluation.table import aggregate, format_table
+from misreward.overrides import apply
 from misreward.reports.run_report import write_report
 from misreward.reward import external
 from misreward.teachers import label
 from misreward.threads import torch_threads
+from misreward.validation import check_value
 
 log = logging.getLogger("misreward")
 
@@ -78,6 +80,7 @@ def check_reward(reward: str, cfg: pipeline.PipelineConfig, root: Path | str = "
     ``cfg.task``'s data for each of ``cfg.seeds``; with ``rl_steps``, train PREF on it and GT and
     write Table 1. Returns what ``check.json`` holds, with ``results`` (the run's) after RL."""
     root, stages = Path(root), Path(root) / "stages"
+    check_value("name", name)
     name = name or run_name(reward)
     spec = tasks.get(cfg.task)
     check(rl_steps is None or rl_steps >= 1, f"--rl-steps must be >= 1; got {rl_steps}")
@@ -146,13 +149,11 @@ def summary_lines(report: dict) -> list[str]:
 
 
 def _check(args) -> None:
-    check(args.seeds is None or args.seeds >= 1, f"--seeds must be >= 1; got {args.seeds}")
-    cfg = pipeline.preset(args.preset, task=args.task)
-    if args.expert_steps is not None:
-        cfg = replace(cfg, expert=replace(cfg.expert, steps=args.expert_steps))
-    if args.seeds:
-        cfg = replace(cfg, seeds=tuple(range(args.seeds)))
-    cfg = replace(cfg, size=args.size or cfg.size, eval_episodes=args.eval_episodes or cfg.eval_episodes)
+    if args.seeds is not None:
+        check_value("seed_count", args.seeds, "the number of seeds")  # before range() allocates them
+    settings = {"expert.steps": args.expert_steps, "seeds": args.seeds and tuple(range(args.seeds)), "size": args.size,
+                "eval_episodes": args.eval_episodes}  # given ones only: 0 and '' are refused, not defaults
+    cfg = apply(pipeline.preset(args.preset, task=args.task), {k: v for k, v in settings.items() if v is not None})
     report = check_reward(args.reward, cfg, args.out, args.name, args.features, args.version, args.rl_steps)
     print("\n".join(summary_lines(report)))
 

@@ -17,8 +17,9 @@ from misreward.errors import MisrewardError, check
 from misreward.overrides import apply
 from misreward.policy.algorithms import RLConfig, check_compatible
 from misreward.policy.stage_config import policy_config  # noqa: F401  (the policy stages' config, beside the others here)
-from misreward.reward.train import RewardConfig
-from misreward.validation import check_config
+from misreward.reward.train import RewardConfig, check_folds
+from misreward.validation import (GRAPH_BRANCH_BYTES, PAIR_BYTES, check_config, check_memory, check_reward_memory, check_value,
+                                  pairs_bytes)
 
 SPLITS = ("train", "val", "test")
 DATA_SOURCES = ("noise", "checkpoints")
@@ -119,13 +120,15 @@ def preset_names() -> list[str]:
 
 
 def preset(name: str, task: str | None = None, reward_recipe: str | None = None, rl_recipe: str | None = None,
-           **overrides) -> PipelineConfig:
+           algo: str | None = None, **overrides) -> PipelineConfig:
     """A preset's config; with ``task``, the task's own RL for that preset (``TaskSpec.rl_presets``).
 
     ``reward_recipe`` / ``rl_recipe`` (``misreward.recipes``) change how the reward model and the
     PREF / GT policies are trained; the expert keeps the preset's RL, so recipes share its data.
     An RL recipe applies to the algorithms it defines (``paper-exact`` leaves the assistive tasks'
     PPO, already the paper's, as it is; naming ``rl_recipe`` for another algorithm is an error).
+    ``algo`` replaces the expert's and the policies' algorithm, keeping their steps: the preset's
+    envs, kwargs and default recipes belong to its own algorithm; a named ``rl_recipe`` applies to ``algo``.
     ``overrides``: fields or dotted paths (``**{"rl.steps": 5000}``), set last (``misreward.overrides``).
     """
     base, default_reward, default_rl, expert_rl = RECIPE_PRESETS.get(name, (name, "ours", "ours", "ours"))
@@ -133,14 +136,19 @@ def preset(name: str, task: str | None = None, reward_recipe: str | None = None,
         raise MisrewardError(f"unknown preset {name!r}; use one of {', '.join(preset_names())}")
     cfg = PRESETS[base]
     if task is not None:
+        check_value("task", task)
         rl = tasks.get(task).rl_presets.get(base)  # the task's whole RL config replaces the preset's
         cfg = apply(cfg, {"task": task, **({"expert": RLConfig(**deepcopy(rl)), "rl": RLConfig(**deepcopy(rl))} if rl else {})})
     cfg = apply(cfg, {f"reward.{k}": v for k, v in recipes.reward_recipe(reward_recipe or default_reward, cfg.task).items()})
-    rl_name = rl_recipe or default_rl
-    if rl_recipe is not None or cfg.rl.algo in recipes.RL_RECIPES[rl_name]:
-        cfg = apply(cfg, {f"rl.{k}": v for k, v in recipes.rl_recipe(rl_name, cfg.rl.algo).items()})
+    if rl_recipe is None and cfg.rl.algo in recipes.RL_RECIPES[default_rl]:
+        cfg = apply(cfg, {f"rl.{k}": v for k, v in recipes.rl_recipe(default_rl, cfg.rl.algo).items()})
     if cfg.expert.algo in recipes.RL_RECIPES[expert_rl]:
         cfg = apply(cfg, {f"expert.{k}": v for k, v in recipes.rl_recipe(expert_rl, cfg.expert.algo).items()})
+    for key in ("expert", "rl") if algo else ():
+        if algo != getattr(cfg, key).algo:
+            cfg = apply(cfg, {key: RLConfig(algo, getattr(cfg, key).steps, chunk_steps=getattr(cfg, key).chunk_steps)})
+    if rl_recipe is not None:  # named: for the algorithm the policies train with, or an error
+        cfg = apply(cfg, {f"rl.{k}": v for k, v in recipes.rl_recipe(rl_recipe, cfg.rl.algo).items()})
     return apply(cfg, overrides)
 
 
@@ -160,16 +168,24 @@ def check_variants(cfg: PipelineConfig) -> None:
 
 
 def check_run(cfg: PipelineConfig) -> None:
-    """Fail on bad names, sizes and ranges before any training (one line; see ``validation.RULES``)."""
+    """Fail on bad names, sizes and ranges before any training (one line; see ``validation.RULES``),
+    and on sizes whose arrays would not fit in memory (with the estimate)."""
     check_config(cfg)
     spec = tasks.get(cfg.task)
-    for fs in cfg.feature_sets:
-        spec.resolve(fs)
-    size_to_count(cfg.size)
+    widths = [len(spec.resolve(fs)) for fs in cfg.feature_sets]
+    n = size_to_count(cfg.size)
+    check_folds(cfg.reward.folds, n)
     teachers.parse(cfg.teacher)
     check_variants(cfg)
     for rl in (cfg.expert, cfg.rl):
         check_compatible(cfg.task, rl.resolved().algo)
+    counts = (n, cfg.n_val, cfg.n_test)
+    steps = sum(counts) * spec.horizon
+    check_memory(f"a dataset of size {cfg.size} ({n} training trajectories, {pairs_bytes(n) // PAIR_BYTES:,} pairs)",
+                 sum(map(pairs_bytes, counts)) + 8 * steps * (spec.dim + 2), "give a smaller --size")
+    check_reward_memory(cfg.reward.hidden, max(widths), steps)
+    check_memory(f"the stage graph of {len(cfg.seeds)} seeds x {len(widths)} feature sets",
+                 GRAPH_BRANCH_BYTES * len(cfg.seeds) * len(widths), "give fewer --seeds")
 
 
 # -- stage configs: pure functions of the names (directory names) of the stages they build on --

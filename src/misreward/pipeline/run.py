@@ -31,6 +31,7 @@ from misreward.policy.population.stages import PolicyJob, train_population
 from misreward.progress import worker_pool
 from misreward.reward.discriminator import Discriminator
 from misreward.reward.model import RewardModel
+from misreward.validation import check_value
 
 log = logging.getLogger("misreward")
 
@@ -197,7 +198,8 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
     root = Path(root)
     stages = root / "stages"
     check_run(cfg)
-    check(int(workers) == workers >= 1, f"workers must be an integer >= 1; got {workers}")
+    check_value("name", name)  # a directory under root/runs, never outside it
+    check_value("run.workers", workers)
     log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
     g: Graph = graph(cfg)
     dirs = execute(g.nodes, stages, workers)

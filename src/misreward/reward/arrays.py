@@ -31,6 +31,8 @@ def load_array(path: Path, what: str) -> np.ndarray:
         with open(path, "rb") as f:
             head = f.read(8)
         kind = ("it holds pickled Python objects, which are never loaded" if head[:1] == b"\x80" else
+                "it holds an object array (dtype=object), which is never loaded because it unpickles Python objects; "
+                "convert it with .astype(float)" if head[:6] == b"\x93NUMPY" else
                 f"it is not in NumPy's .npy format (it starts with {head!r})" if "pickle" in str(e) else str(e))
         raise MisrewardError(f"cannot read {what} file {path} as a .npy array: {kind}; save it with numpy.save") from None
     except (OSError, EOFError) as e:

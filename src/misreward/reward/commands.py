@@ -6,13 +6,12 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from misreward.errors import check
 from misreward.output import print_json
 from misreward.overrides import apply
 from misreward.reward.arrays import (SMALL_SPLIT, eval_on_arrays, load_array, read_feature_names, small_data_selection,
                                     train_on_arrays)
 from misreward.reward.train import CV_METRICS, SAMPLERS, RewardConfig
-from misreward.validation import check_fields, check_value
+from misreward.validation import check_fields, check_reward_memory, check_value
 
 
 # flag -> RewardConfig field; the store_true flags switch a default True off
@@ -65,7 +64,7 @@ def reward_settings(args) -> dict:
 def reward_config(args) -> RewardConfig:
     config = apply(RewardConfig(), reward_settings(args))
     check_fields(config, "reward")
-    check(config.folds == 0 or config.folds >= 2, f"--folds must be 0 (early stopping on the validation set) or >= 2; got {config.folds}")
+    check_reward_memory(config.hidden)  # its weights alone, before the data gives the input width
     return config
 
 

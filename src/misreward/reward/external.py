@@ -29,15 +29,19 @@ from misreward.reward.model import META_FILE as MODEL_META, MODEL_FILE, RewardMo
 USER_META, SCRIPT_FILE = "user_reward.json", "reward.pt"
 
 
-def _one_line(e: Exception) -> str:
+def _one_line(e: BaseException) -> str:
     """The last line of an exception's message (TorchScript's carry the script's traceback first)."""
+    if isinstance(e, SystemExit):
+        return f"it called sys.exit({e.code!r})"
     lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
     return f"{type(e).__name__}: {lines[-1] if lines else ''}"
 
 
 def _per_step(out, n: int, name: str) -> np.ndarray:
     """(n,) float32 rewards from a reward's output for n steps ((n, 1) is accepted too)."""
-    out = np.asarray(out, dtype=np.float32)
+    out = np.asarray(out)
+    check(out.dtype.kind in "biuf", f"the reward {name} returned {out.dtype} values; it must return numbers, one reward per step")
+    out = out.astype(np.float32)
     if out.shape == (n, 1):
         out = out[:, 0]
     check(out.shape == (n,), f"the reward {name} returned shape {out.shape} for a ({n}, D) feature array; "
@@ -62,7 +66,7 @@ class CallableReward:
         flat = f.reshape(-1, self.in_dim)
         try:
             out = self.fn(flat)
-        except Exception as e:  # noqa: BLE001 - the user's code: one line naming what it raised
+        except (Exception, SystemExit) as e:  # noqa: BLE001 - the user's code: one line naming what it raised
             raise MisrewardError(f"the reward {self.name} failed on a {flat.shape} feature array ({_one_line(e)}); it must "
                                  f"take one (T, {self.in_dim}) float array of the features {', '.join(self.feature_names)}") from None
         return _per_step(out, len(flat), self.name).reshape(f.shape[:-1])
@@ -92,7 +96,7 @@ class ScriptedReward(nn.Module):
         flat = torch.from_numpy(np.ascontiguousarray(f.reshape(-1, self.in_dim)))
         try:
             out = self(flat)
-        except RuntimeError as e:
+        except (RuntimeError, torch.jit.Error) as e:  # what the script raises reaches Python as torch.jit.Error
             raise MisrewardError(f"the TorchScript reward {self.name} failed on a {tuple(flat.shape)} input ({_one_line(e)})") from None
         return _per_step(out.numpy(), len(flat), self.name).reshape(f.shape[:-1])
 

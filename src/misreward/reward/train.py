@@ -44,19 +44,18 @@ from misreward.errors import MisrewardError, check
 from misreward.progress import Progress
 from misreward.reward.model import RewardModel
 from misreward.threads import flushed_denormals, torch_threads
-from misreward.validation import check_fields, check_value
+from misreward.validation import RULES, check_fields, check_reward_memory, check_value
 
-SAMPLERS = ("pairs", "trajectories")
-CV_METRICS = ("loss", "accuracy")
+SAMPLERS, CV_METRICS = RULES["reward.sampler"].choices, RULES["reward.cv_metric"].choices
 ADDED_FIELDS = ("sampler", "folds", "cv_metric", "output_bias")  # recorded (and hashed) only when not at their defaults
 
 
 def parse_hidden(value) -> tuple[int, ...]:
-    """Hidden layer sizes from ``128,64``, ``128x64``, a list, or ``linear`` / ``none`` / '' (a linear reward)."""
+    """Hidden layer sizes from ``128,64``, ``128x64``, a list, or ``linear`` / ``none`` (a linear reward)."""
     if isinstance(value, (list, tuple)):
         return tuple(int(v) for v in value)
     text = str(value).strip().lower()
-    if text in ("linear", "", "none"):
+    if text in ("linear", "none"):
         return ()
     try:
         sizes = tuple(int(v) for v in re.split(r"[x,]", text))
@@ -161,15 +160,27 @@ def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[s
         standardisation; ``config.hidden``, ``config.normalize`` and ``config.output_bias`` are then
         unused) instead of a freshly initialised one. ``init`` itself is left unchanged.
     """
-    check_fields(config, "reward")  # lr, weight decay, batch, epochs, patience: one line before any epoch
+    check_fields(config, "reward")  # lr, weight decay, batch, epochs, patience, sampler, folds: one line before any epoch
     check_value("seed", seed)
-    check(config.sampler in SAMPLERS, f"unknown reward sampler {config.sampler!r}; use one of {', '.join(SAMPLERS)}")
-    check(isinstance(config.folds, int) and (config.folds == 0 or 2 <= config.folds <= len(train.features)),
-          f"folds must be 0 (early stopping on the validation set) or 2..{len(train.features)} (the training "
-          f"trajectories) to choose the epochs by cross-validation; got {config.folds!r}")
-    check(config.cv_metric in CV_METRICS, f"unknown cv_metric {config.cv_metric!r}; use one of {', '.join(CV_METRICS)}")
+    check_folds(config.folds, len(train.features))
+    if init is None:
+        check_reward_memory(config.hidden, train.features.shape[2], int(train.lengths.sum()))
     with torch_threads(), flushed_denormals():
-        return _train_reward(train, val, feature_names, config, seed, init)
+        model, metrics = _train_reward(train, val, feature_names, config, seed, init)
+    diverged = [what for what, bad in (
+        (f"train loss {metrics['train_loss']:.3g}", not math.isfinite(metrics["train_loss"])),
+        ("non-finite weights", not all(bool(torch.isfinite(p).all()) for p in model.parameters())),
+        ("a non-finite validation loss after every epoch", not any(math.isfinite(h["val_loss"]) for h in metrics["history"])))
+        if bad]
+    check(not diverged, f"reward training diverged ({', '.join(diverged)}) at lr={config.lr:g}; lower --lr (reward.lr); "
+                        f"nothing was saved")
+    return model, metrics
+
+
+def check_folds(folds: int, n: int) -> None:
+    """Cross-validation needs at least 2 training trajectories per fold's complement: at most ``n`` folds."""
+    check(folds <= n, f"reward.folds={folds} exceeds the {n} training trajectories; use 0 (early stopping on the "
+                      f"validation set) or 2..{n} to choose the epochs by cross-validation (set by --folds)")
 
 
 def _train_reward(train, val, feature_names, config, seed, init):

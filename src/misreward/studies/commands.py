@@ -10,9 +10,9 @@ from misreward import pipeline, recipes
 from misreward.errors import MisrewardError, check
 from misreward.evaluation.table import format_table
 from misreward.overrides import apply, parse_assignment
-from misreward.policy.algorithms import RLConfig
 from misreward.reports.run_report import load_diagnostics, summary_sentences, write_report
 from misreward.reward.commands import add_reward_options, reward_settings
+from misreward.validation import check_value
 
 
 # convenience flag -> the dotted path it sets (``misreward.overrides``)
@@ -22,17 +22,15 @@ RUN_FLAGS = {"size": "size", "teacher": "teacher", "eval_episodes": "eval_episod
 
 def config_from_args(args) -> pipeline.PipelineConfig:
     """The preset, then the convenience flags, then ``--set KEY=VALUE`` (each a dotted path)."""
-    cfg = pipeline.preset(args.preset, task=args.task or None, reward_recipe=args.reward_recipe, rl_recipe=args.rl_recipe)
+    check_value("name", args.name)
+    cfg = pipeline.preset(args.preset, task=args.task, reward_recipe=args.reward_recipe, rl_recipe=args.rl_recipe,
+                          algo=args.algo)
     settings = {path: getattr(args, flag) for flag, path in RUN_FLAGS.items() if getattr(args, flag) is not None}
-    if args.features:
+    if args.features is not None:
         settings["feature_sets"] = args.features
     if args.seeds is not None:
-        check(args.seeds >= 1, f"--seeds must be >= 1; got {args.seeds}")
+        check_value("seed_count", args.seeds, "the number of seeds")  # before range() allocates them
         settings["seeds"] = tuple(range(args.seeds))
-    for key in ("expert", "rl") if args.algo else ():  # the preset's envs and kwargs belong to its algorithm
-        rl = getattr(cfg, key)
-        if args.algo != rl.algo:
-            settings = {key: RLConfig(args.algo, rl.steps, chunk_steps=rl.chunk_steps), **settings}
     settings.update({f"reward.{k}": v for k, v in reward_settings(args).items()})
     return apply(cfg, {**settings, **dict(parse_assignment(a) for a in args.set or [])})
 
@@ -59,13 +57,14 @@ def print_plan(title: str, stages: Path, configs: list, workers: int) -> None:
 
 def _run(args) -> None:
     cfg = config_from_args(args)
+    workers = (os.cpu_count() or 1) if args.workers is None else args.workers  # 0 is refused, not a default
+    check_value("run.workers", workers)
     if args.plan:
         pipeline.check_run(cfg)
         print_plan(f"run {args.name or args.preset}: {cfg.task}, features {','.join(cfg.feature_sets)}, "
                    f"seeds {','.join(map(str, cfg.seeds))}", Path(args.out) / "stages", [cfg], workers=1)
         return
-    run_and_report(cfg, args.out, args.name or args.preset, workers=args.workers or os.cpu_count() or 1,
-                   diagnose=args.command == "demo")
+    run_and_report(cfg, args.out, args.name or args.preset, workers=workers, diagnose=args.command == "demo")
 
 
 def add_run_options(p, preset: str) -> None:
@@ -127,8 +126,8 @@ def _study(args) -> int:
             print(f"{name:12s} {study.description}" + (f" Blocks (--block): {', '.join(labels)}." if labels else ""))
         return 0
     overrides = dict(parse_factor(f) for f in args.factor or [])
-    if args.seeds is not None and args.seeds < 1:
-        raise MisrewardError(f"--seeds must be >= 1; got {args.seeds}")
+    if args.seeds is not None:
+        check_value("seed_count", args.seeds, "the number of seeds")
     settings = {path: steps for path, steps in (("rl.steps", args.rl_steps), ("expert.steps", args.expert_steps))
                 if steps is not None}
     settings.update(parse_assignment(a) for a in args.set or [])

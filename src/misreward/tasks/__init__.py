@@ -47,7 +47,7 @@ def import_object(path: str, what: str):
         sys.path.append(os.getcwd())
     try:
         obj = importlib.import_module(module_name)
-    except Exception as e:  # noqa: BLE001 - whatever the user's module raises, one line names it
+    except (Exception, SystemExit) as e:  # noqa: BLE001 - whatever the user's module raises, one line names it
         raise MisrewardError(f"{what} {path!r}: cannot import {module_name!r} ({type(e).__name__}: {e}); "
                              f"put it on PYTHONPATH or run from the directory that holds it") from None
     for part in attribute.split("."):
