@@ -76,6 +76,18 @@ def set_modes(path: Path) -> None:
 
 
 @contextmanager
+def naming(path: Path) -> Iterator[None]:
+    """An OSError raised without a path (a full disk's ENOSPC comes from a write, not an open)
+    names ``path``, so that its one line says where the disk filled."""
+    try:
+        yield
+    except OSError as e:
+        if e.filename is None:
+            e.filename = str(path)
+        raise
+
+
+@contextmanager
 def atomic_file(path: Path, suffix: str = ".tmp") -> Iterator[Path]:
     """Yield a temporary path beside ``path`` to write; once the block ends without error it gets
     the umask's mode and is renamed over ``path`` (so readers never see half a file), else it is
@@ -86,7 +98,8 @@ def atomic_file(path: Path, suffix: str = ".tmp") -> Iterator[Path]:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
     os.close(fd)
     try:
-        yield Path(tmp)
+        with naming(path):
+            yield Path(tmp)
         set_modes(Path(tmp))
         os.replace(tmp, path)
     finally:
@@ -221,7 +234,8 @@ def run_stage(root: Path, stage: str, config: Any, build: Callable[[Path], None]
     try:
         (tmp / OWNER_FILE).write_text(f"{socket.gethostname()} {os.getpid()}\n")
         write_json(tmp / CONFIG_FILE, {"stage": stage, "config": config})
-        build(tmp)
+        with naming(final):
+            build(tmp)
         (tmp / OWNER_FILE).unlink()
         write_manifest(tmp, config)
         (tmp / DONE_FILE).write_text("")
@@ -251,7 +265,8 @@ def atomic_dir(final: Path, marker: str, what: str) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.tmp-"))
     old = final.with_name(f".{final.name}.old-{os.getpid()}")
     try:
-        yield tmp
+        with naming(final):
+            yield tmp
         set_modes(tmp)
         if final.exists():
             os.rename(final, old)

@@ -114,5 +114,7 @@ def render(root, report_dir=None, gifs: bool = True, diagnose: bool = False) -> 
         except (KeyError, ValueError, TypeError) as e:
             log.warning("skipping run %s: cannot read its results.json (%s: %s)", d, type(e).__name__, e)
     study_pages = {s: render_study(root, s, report_dir, media, run_pages).name for s in study_names}
+    check(run_pages or study_pages, f"nothing readable to report under {root}: every results.json failed to load (see the "
+                                    f"warnings above); rerun those runs or pass a directory that holds finished ones")
     return write_page(report_dir / "index.html", "index.html.j2", f"misreward report: {root.resolve().name}", index=False,
                       studies=list(study_pages.items()), runs=list(run_pages.items()))

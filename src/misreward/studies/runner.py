@@ -10,6 +10,7 @@ import inspect
 import json
 import logging
 import os
+import socket
 import sys
 import time
 import traceback
@@ -20,7 +21,7 @@ from pathlib import Path
 from misreward import pipeline
 from misreward.artifacts import is_done
 from misreward.data.trajectories import Trajectories
-from misreward.errors import MisrewardError
+from misreward.errors import MisrewardError, check
 from misreward.evaluation.rows import CellRow, RunRow
 from misreward.evaluation.table import verdict
 from misreward.pipeline.config import PipelineConfig
@@ -364,6 +365,24 @@ def _run_ray(jobs: list[Job], progress: Progress, phase: str, on_done, on_fail, 
             pending.extend(on_done(job, result) or [])
 
 
+ADDRESS_TIMEOUT = 10  # seconds a cluster's address has to accept a connection (Ray itself retries for minutes)
+
+
+def check_ray_address(address: str) -> None:
+    """A HOST:PORT (or ray://HOST:PORT) address that does not accept a connection fails in one line
+    within ``ADDRESS_TIMEOUT``; 'auto' is Ray's to find."""
+    if address == "auto":
+        return
+    host, _, port = address.partition("://")[2 if "://" in address else 0].rpartition(":")
+    check(bool(host) and port.isdigit() and int(port) < 2**16,
+          f"--address {address!r} must look like HOST:PORT (e.g. 127.0.0.1:6379), ray://HOST:PORT or auto")
+    try:
+        socket.create_connection((host, int(port)), timeout=ADDRESS_TIMEOUT).close()
+    except OSError as e:
+        raise MisrewardError(f"no Ray cluster answers at --address {address} ({e.strerror or type(e).__name__}); start one "
+                             f"with 'ray start --head' or drop --address to start a local one") from None
+
+
 def init_ray(address: str | None = None, num_cpus: int | None = None):
     try:
         import ray
@@ -405,6 +424,9 @@ def run_study(study: Study | str, out, preset: str = "quick", task: str | None =
     study = get_study(study) if isinstance(study, str) else study
     check_value("workers", workers)
     check_value("cpus_per_cell", cpus_per_cell)
+    if address is not None:
+        check(workers != 0, "--address joins a Ray cluster and --workers 0 runs the cells in this process without Ray; drop one")
+        check_ray_address(address)
     out = Path(out)
     cells = build_cells(study, preset, task, seeds, base, overrides, settings)
     diag = {} if diagnostics is True else (diagnostics or None)

@@ -15,7 +15,7 @@ from misreward.output import print_json
 from misreward.reward.arrays import load_array
 from misreward.teachers.datasets import label_dataset, random_split, read_trajectories
 from misreward.teachers.spec import EXAMPLE
-from misreward.validation import check_value
+from misreward.validation import check_memory, check_value, pairs_bytes
 
 TAGS = ("causal", "distractor", "unknown")
 
@@ -62,6 +62,16 @@ def _inputs(args):
     return trajectories, random_split(len(trajectories), args.val_frac, args.test_frac, args.seed), None, None
 
 
+def check_label_memory(n: int, shape: tuple[int, int], segment_length: int | None, per_trajectory: int,
+                       all_pairs: bool = True) -> None:
+    """The segments (or trajectories) and (``all_pairs``) all pairs among them, before any is cut or labelled."""
+    count, steps = (n * per_trajectory, segment_length) if segment_length else (n, shape[0])
+    what = f"{count:,} segments ({per_trajectory:,} per trajectory)" if segment_length else f"{count:,} trajectories"
+    check_memory(f"labelling {'all pairs of ' if all_pairs else ''}{what}",
+                 pairs_bytes(count) * all_pairs + 8 * count * steps * shape[1],
+                 "give fewer --segments-per-trajectory, or --pairs to label" if segment_length else "give --pairs to label")
+
+
 def _label(args) -> None:
     # every setting before reading any data
     check_value("seed", args.seed)
@@ -72,6 +82,8 @@ def _label(args) -> None:
     check(args.export is None or not args.export.exists() or args.export.is_dir(), f"--export {args.export} is a file; give a directory")
     teachers.parse(args.teacher)
     trajectories, split, origin, offset = _inputs(args)
+    check_label_memory(len(trajectories), trajectories.features.shape[1:], args.segment_length, args.segments_per_trajectory,
+                       args.pairs is None)
     pairs = None
     if args.pairs is not None:
         pairs = load_array(args.pairs, "pairs")
