@@ -119,7 +119,7 @@ def test_cross_validation_by_accuracy_picks_the_earliest_best_pooled_accuracy():
     assert cv["epochs"] == int(np.argmax(cv["val_accuracy"])) + 1 == metrics["epochs"]
     assert by_loss["cross_validation"]["val_accuracy"] == cv["val_accuracy"]  # the same folds, another pick
     assert by_loss["epochs"] == int(np.argmin(cv["val_loss"])) + 1
-    with pytest.raises(MisrewardError, match="unknown cv_metric"):
+    with pytest.raises(MisrewardError, match="reward.cv_metric must be one of loss, accuracy"):
         train_reward(train, val, [f"f{i}" for i in range(6)], RewardConfig(folds=3, cv_metric="auc"), seed=1)
 
 
@@ -143,7 +143,7 @@ def test_existing_configs_keep_their_hashes_and_new_fields_show_when_set():
     record = to_jsonable(RewardConfig(sampler="trajectories", folds=5, output_bias=False))
     assert record["sampler"] == "trajectories" and record["folds"] == 5 and record["output_bias"] is False
     assert "cv_metric" not in record and to_jsonable(RewardConfig(folds=5, cv_metric="accuracy"))["cv_metric"] == "accuracy"
-    with pytest.raises(MisrewardError, match="unknown reward sampler"):
+    with pytest.raises(MisrewardError, match="reward.sampler must be one of pairs, trajectories"):
         train_reward(ragged_data(), ragged_data(), [f"f{i}" for i in range(4)], RewardConfig(sampler="triplets"))
     with pytest.raises(MisrewardError, match="itself"):
         PreferenceSet(np.zeros((3, 2, 1), np.float32), np.array([[1, 1]]), np.array([1.0]))

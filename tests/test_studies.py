@@ -86,7 +86,7 @@ def test_bad_studies_fail_with_one_line(tmp_path, capsys):
         assert "\n" not in str(e.value), name
     assert cli.main(["study", str(tmp_path / "factor.json"), "--workers", "0", "--out", str(tmp_path)]) == 2
     assert cli.main(["study", "noise", "--factor", "teacher=bogus", "--workers", "0", "--out", str(tmp_path)]) == 2
-    with pytest.raises(MisrewardError, match="expert.steps must be an integer >= 1; got 0"):
+    with pytest.raises(MisrewardError, match=r"expert.steps must be an integer in \[1, 10000000000\]; got 0"):
         build_cells(STUDIES["noise"], settings={"expert": {"steps": 0}})
     with pytest.raises(MisrewardError, match="does not cross rl_steps"):  # not silently ignored
         build_cells(STUDIES["table1"], "paper", task="reacher", overrides={"rl_steps": [120000]})

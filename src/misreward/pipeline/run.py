@@ -198,7 +198,6 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
     root = Path(root)
     stages = root / "stages"
     check_run(cfg)
-    check_value("name", name)  # a directory under root/runs, never outside it
     check_value("run.workers", workers)
     log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
     g: Graph = graph(cfg)

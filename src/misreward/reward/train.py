@@ -179,8 +179,8 @@ def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[s
 
 def check_folds(folds: int, n: int) -> None:
     """Cross-validation needs at least 2 training trajectories per fold's complement: at most ``n`` folds."""
-    check(folds <= n, f"reward.folds={folds} exceeds the {n} training trajectories; use 0 (early stopping on the "
-                      f"validation set) or 2..{n} to choose the epochs by cross-validation (set by --folds)")
+    check(folds <= n, f"reward.folds must be 0 (early stopping on the validation set) or 2..{n} (the training "
+                      f"trajectories) to choose the epochs by cross-validation; got {folds} (set by --folds)")
 
 
 def _train_reward(train, val, feature_names, config, seed, init):
