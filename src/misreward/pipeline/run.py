@@ -18,7 +18,6 @@ from pathlib import Path
 from misreward import tasks
 from misreward.artifacts import is_done, read_json, write_json
 from misreward.data.trajectories import Trajectories
-from misreward.errors import check
 from misreward.evaluation.policy_eval import learned_returns
 from misreward.evaluation.rows import RunRow
 from misreward.evaluation.table import aggregate
