@@ -18,7 +18,6 @@ from pathlib import Path
 from misreward import tasks
 from misreward.artifacts import is_done, read_json, write_json
 from misreward.data.trajectories import Trajectories
-from misreward.errors import check
 from misreward.evaluation.policy_eval import learned_returns
 from misreward.evaluation.rows import RunRow
 from misreward.evaluation.table import aggregate
@@ -31,6 +30,7 @@ from misreward.policy.population.stages import PolicyJob, train_population
 from misreward.progress import worker_pool
 from misreward.reward.discriminator import Discriminator
 from misreward.reward.model import RewardModel
+from misreward.validation import check_value
 
 log = logging.getLogger("misreward")
 
@@ -197,7 +197,7 @@ def run(cfg: PipelineConfig, root: Path | str = "misreward_runs", name: str = "r
     root = Path(root).absolute()  # results.json names stages by absolute paths: readable from any directory
     stages = root / "stages"
     check_run(cfg)
-    check(int(workers) == workers >= 1, f"workers must be an integer >= 1; got {workers}")
+    check_value("run.workers", workers)
     log.info("expert (%s, %d steps)", cfg.expert.algo, cfg.expert.steps)
     g: Graph = graph(cfg)
     dirs = execute(g.nodes, stages, workers)
