@@ -96,6 +96,8 @@ RULES: dict[str, Rule] = {
     "eval_episodes": integer(1, flag="--eval-episodes"),
     "kl_penalty": number(0, flag="--kl-penalty"),
     "iterations": integer(0),
+    "ensemble.members": integer(0), "ensemble.beta": number(0), "ensemble.bootstrap": Rule("bool"),
+    "drop": integer(0),
     **_rl("rl", "--rl-steps"), **_rl("expert", "--expert-steps"),
     "reward.hidden": integer(1, flag="--hidden", each=True, distinct=False),  # () is a linear reward
     "reward.lr": number(0, low_open=True, flag="--lr"),
@@ -159,7 +161,7 @@ def check_fields(obj: Any, prefix: str = "") -> None:
 def check_config(cfg) -> None:
     """Every ranged field of a PipelineConfig, its RL, reward and online configs."""
     check_fields(cfg)
-    for part in ("rl", "expert", "reward", "online"):
+    for part in ("rl", "expert", "reward", "online", "ensemble"):
         check_fields(getattr(cfg, part), part)
     for part in ("rl", "expert"):
         check_kwargs(part, getattr(cfg, part))

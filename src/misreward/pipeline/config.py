@@ -7,7 +7,7 @@ here only when used (``checkpoints``, ``kl_penalty``, ``stochastic``) keeps olde
 from __future__ import annotations
 
 from copy import deepcopy
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -48,6 +48,17 @@ class OnlineConfig:
 
 
 @dataclass
+class EnsembleConfig:
+    """PREF on an ensemble of ``members`` rewards (0: one reward, no ensemble), each trained on the
+    same labelled pairs with its own seed (``bootstrap``: each on a resample of the pairs, drawn
+    with replacement), scored per step as mean − ``beta``·std over the members (``reward.ensemble``)."""
+
+    members: int = 0  # K (the remedy's default: 5)
+    beta: float = 0.0  # pessimism β: 0 is the ensemble's mean
+    bootstrap: bool = False
+
+
+@dataclass
 class PipelineConfig:
     task: str = "reacher"
     feature_sets: tuple[str, ...] = ("full", "causal")
@@ -67,6 +78,18 @@ class PipelineConfig:
     kl_penalty: float = 0.0  # λ: PREF trains on r̂ − λ·logit of a discriminator of RL vs reward-learning data
     iterations: int = 0  # rounds of the appendix's online loop after PREF (0: offline only)
     online: OnlineConfig = field(default_factory=OnlineConfig)  # the settings of each round
+    # Remedies (the mitigations study); recorded (and hashed into a study's cells) only when used.
+    ensemble: EnsembleConfig = field(default_factory=EnsembleConfig)  # PREF on a pessimistic reward ensemble
+    drop: int = 0  # k > 0: PREF on the reward retrained without the k features its saliency ranks first
+
+    def record(self) -> dict:
+        """The fields as results and cell keys record (and hash) them: the remedies only when used,
+        so configs written before them keep their form and their hashes."""
+        record = {f.name: getattr(self, f.name) for f in fields(self)}
+        for name, default in (("ensemble", EnsembleConfig()), ("drop", 0)):
+            if record[name] == default:
+                del record[name]
+        return record
 
     @staticmethod
     def from_dict(d: dict) -> "PipelineConfig":
@@ -74,6 +97,7 @@ class PipelineConfig:
         d["expert"], d["rl"] = RLConfig(**d["expert"]), RLConfig(**d["rl"])
         d["reward"] = RewardConfig(**{**d["reward"], "hidden": tuple(d["reward"]["hidden"])})
         d["online"] = OnlineConfig(**d.get("online", {}))  # configs saved before the field lack it
+        d["ensemble"] = EnsembleConfig(**d.get("ensemble", {}))  # recorded only when used
         for k in ("feature_sets", "epsilons", "seeds"):
             d[k] = tuple(d[k])
         return PipelineConfig(**d)
@@ -165,6 +189,12 @@ def check_variants(cfg: PipelineConfig) -> None:
         check(not cfg.iterations, population.format("the online loop (iterations), which fine-tunes a policy,"))
     if cfg.expert.resolved().backend == "population":
         check(cfg.data_source != "checkpoints", population.format("data_source='checkpoints' (the expert's RL checkpoints)"))
+    remedies = [name for name, used in (("ensemble.members", cfg.ensemble.members), ("drop", cfg.drop),
+                                        ("kl_penalty", cfg.kl_penalty), ("iterations", cfg.iterations)) if used]
+    check(len(remedies) <= 1, f"{' and '.join(remedies)} are remedies of their own; set one of them per run (a study crosses them)")
+    check(cfg.ensemble.members != 1, "ensemble.members=1 is one reward, not an ensemble; give K >= 2 (or 0: no ensemble)")
+    check(cfg.ensemble.members or (cfg.ensemble.beta == 0 and not cfg.ensemble.bootstrap),
+          "ensemble.beta and ensemble.bootstrap set an ensemble's members; set ensemble.members=K too")
 
 
 def check_run(cfg: PipelineConfig) -> None:
@@ -173,6 +203,8 @@ def check_run(cfg: PipelineConfig) -> None:
     check_config(cfg)
     spec = tasks.get(cfg.task)
     widths = [len(spec.resolve(fs)) for fs in cfg.feature_sets]
+    check(cfg.drop < min(widths), f"drop={cfg.drop} would leave no feature of {cfg.feature_sets[widths.index(min(widths))]} "
+                                  f"({min(widths)} columns); drop fewer")
     n = size_to_count(cfg.size)
     check_folds(cfg.reward.folds, n)
     teachers.parse(cfg.teacher)
@@ -208,10 +240,27 @@ def discriminator_config(dataset: str, rollouts: str, seed: int) -> dict:
     return {"dataset": dataset, "rollouts": rollouts, "trajectories": DISCRIMINATOR_TRAJECTORIES, "seed": seed}
 
 
-def reward_config(cfg: PipelineConfig, dataset: str, feature_set: str, seed: int) -> dict:
+def reward_config(cfg: PipelineConfig, dataset: str, feature_set: str, seed: int, member: int = 0,
+                  bootstrap: bool = False) -> dict:
+    """A reward stage's config; an ensemble's other members (``member`` k > 0, or ``bootstrap``) add
+    their keys, so the cell's own reward is member 0 of its plain ensemble."""
     spec = tasks.get(cfg.task)
     names = [spec.columns[i] for i in spec.resolve(feature_set)]
-    return {"dataset": dataset, "features": names, "reward": cfg.reward, "teacher": cfg.teacher, "seed": seed}
+    config = {"dataset": dataset, "features": names, "reward": cfg.reward, "teacher": cfg.teacher, "seed": seed}
+    if member or bootstrap:
+        config.update(member=int(member), **({"bootstrap": True} if bootstrap else {}))
+    return config
+
+
+def ensemble_config(dataset: str, members: list[str]) -> dict:
+    """An ensemble stage: its member reward stages and the data that aligns their scales (β is the policy's)."""
+    return {"dataset": dataset, "members": list(members)}
+
+
+def drop_config(cfg: PipelineConfig, dataset: str, reward: str, seed: int) -> dict:
+    """The reward retrained without the ``cfg.drop`` features that ``reward``'s saliency ranks first."""
+    return {"dataset": dataset, "reward_from": reward, "drop": int(cfg.drop), "reward": cfg.reward, "teacher": cfg.teacher,
+            "seed": seed}
 
 
 def round_config(cfg: PipelineConfig, feature_set: str, seed: int, k: int, previous_reward: str,

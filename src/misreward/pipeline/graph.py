@@ -9,6 +9,8 @@ which nodes are done, and the study runner builds the nodes its cells share once
     GT (seed) ── evaluations                                  │
                                      kl_penalty: PREF evaluation ── discriminator ── PREF λ ── evaluations
                                      iterations: PREF (λ) ── round 1 ── … ── round K ── evaluations
+                                     ensemble: reward + K − 1 member rewards ── ensemble ── PREF (mean − β·std)
+                                     drop: reward ── reward without its most salient features ── PREF
 """
 
 from __future__ import annotations
@@ -21,14 +23,14 @@ from typing import Callable
 from misreward.artifacts import config_hash
 from misreward.errors import check
 from misreward.pipeline import online, stages
-from misreward.pipeline.config import (CHECKPOINTS, PipelineConfig, dataset_config, discriminator_config,
-                                       evaluation_config, policy_config, reward_config, round_config)
+from misreward.pipeline.config import (CHECKPOINTS, PipelineConfig, dataset_config, discriminator_config, drop_config,
+                                       ensemble_config, evaluation_config, policy_config, reward_config, round_config)
 
 
 @dataclass(eq=False)
 class Node:
-    kind: str  # the stage folder under stages/: policies, datasets, rewards, evaluations, discriminators, rounds
-    role: str  # expert | GT | PREF | PREF λ | round | dataset | reward | evaluation | discriminator
+    kind: str  # the stage folder under stages/: policies, datasets, rewards, evaluations, discriminators, ensembles, rounds
+    role: str  # expert | GT | PREF | PREF λ | round | dataset | reward | evaluation | discriminator | ensemble
     config: dict  # the stage's config: its directory is kind/config_hash(config)
     build: Callable[..., Path]  # build(stages root, **inputs' directories) -> the stage's directory
     inputs: dict[str, str | list[str]] = field(default_factory=dict)  # builder argument -> node key(s)
@@ -73,6 +75,7 @@ class Branch:
     pref_eval_stoch: str
     discriminator: str | None = None
     rounds: list[tuple[str, str, str]] = field(default_factory=list)
+    ensemble: str | None = None  # the reward ensemble PREF trained on (ensemble.members > 0)
 
 
 @dataclass
@@ -100,13 +103,14 @@ class Graph:
 
 
 def _policy(g: Graph, role: str, cfg: PipelineConfig, rl, seed: int, reward: str | None = None, checkpoints: int = 0,
-            discriminator: str | None = None) -> str:
+            discriminator: str | None = None, ensemble: str | None = None) -> str:
     name = lambda key: key.partition("/")[2] if key else None  # noqa: E731
+    beta = cfg.ensemble.beta if ensemble else 0.0
     config = policy_config(cfg.task, rl, seed, name(reward), checkpoints, cfg.kl_penalty if discriminator else 0.0,
-                           name(discriminator))
-    inputs = {k: v for k, v in (("reward_dir", reward), ("discriminator_dir", discriminator)) if v}
+                           name(discriminator), name(ensemble), beta)
+    inputs = {k: v for k, v in (("reward_dir", reward), ("discriminator_dir", discriminator), ("ensemble_dir", ensemble)) if v}
     build = partial(stages.policy_stage, task=cfg.task, rl=rl, seed=seed, checkpoints=checkpoints,
-                    kl_penalty=cfg.kl_penalty if discriminator else 0.0)
+                    kl_penalty=cfg.kl_penalty if discriminator else 0.0, beta=beta)
     return g.add(Node("policies", role, config, build, inputs))
 
 
@@ -134,7 +138,12 @@ def graph(cfg: PipelineConfig) -> Graph:
             config = reward_config(cfg, g.nodes[dataset].name, fs, seed)
             build = partial(stages.reward_stage, cfg=cfg, feature_set=fs, seed=seed)
             reward = g.add(Node("rewards", "reward", config, build, {"dataset_dir": dataset}))
-            pref = _policy(g, "PREF", cfg, cfg.rl, seed, reward)
+            ensemble = _ensemble(g, cfg, dataset, fs, seed, reward) if cfg.ensemble.members else None
+            if cfg.drop:  # the reward retrained without the features its saliency ranks first
+                config = drop_config(cfg, g.nodes[dataset].name, g.nodes[reward].name, seed)
+                build = partial(stages.drop_stage, cfg=cfg, seed=seed)
+                reward = g.add(Node("rewards", "reward", config, build, {"dataset_dir": dataset, "reward_dir": reward}))
+            pref = _policy(g, "PREF", cfg, cfg.rl, seed, reward, ensemble=ensemble)
             pref_eval = _evaluation(g, cfg, pref, seed)
             discriminator = None
             if cfg.kl_penalty:  # D tells the unpenalised PREF policy's rollouts from the reward's training data
@@ -155,5 +164,22 @@ def graph(cfg: PipelineConfig) -> Graph:
                 rounds.append((done, done, _evaluation(g, cfg, done, seed)))
             final, final_eval = (rounds[-1][1], rounds[-1][2]) if rounds else (pref, pref_eval)
             g.branches.append(Branch(seed, fs, dataset, gt, *gt_evals, rounds[-1][0] if rounds else reward, final,
-                                     final_eval, _evaluation(g, cfg, final, seed, stochastic=True), discriminator, rounds))
+                                     final_eval, _evaluation(g, cfg, final, seed, stochastic=True), discriminator, rounds,
+                                     ensemble))
     return g
+
+
+def _ensemble(g: Graph, cfg: PipelineConfig, dataset: str, fs: str, seed: int, reward: str) -> str:
+    """The ensemble stage of ``cfg.ensemble.members`` reward stages; the cell's own reward is member 0
+    unless the members are bootstrapped."""
+    members = []
+    for k in range(cfg.ensemble.members):
+        if k == 0 and not cfg.ensemble.bootstrap:
+            members.append(reward)
+            continue
+        config = reward_config(cfg, g.nodes[dataset].name, fs, seed, k, cfg.ensemble.bootstrap)
+        build = partial(stages.reward_stage, cfg=cfg, feature_set=fs, seed=seed, member=k, bootstrap=cfg.ensemble.bootstrap)
+        members.append(g.add(Node("rewards", "reward", config, build, {"dataset_dir": dataset})))
+    config = ensemble_config(g.nodes[dataset].name, [g.nodes[m].name for m in members])
+    build = partial(stages.ensemble_stage, task=cfg.task)
+    return g.add(Node("ensembles", "ensemble", config, build, {"dataset_dir": dataset, "member_dirs": members}))

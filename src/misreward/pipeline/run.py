@@ -29,6 +29,7 @@ from misreward.policy.population.groups import MAX_MEMBERS, population_key, spli
 from misreward.policy.population.stages import PolicyJob, train_population
 from misreward.progress import worker_pool
 from misreward.reward.discriminator import Discriminator
+from misreward.reward.ensemble import EnsembleReward
 from misreward.reward.model import RewardModel
 from misreward.validation import check_value
 
@@ -82,8 +83,9 @@ def early_populations(nodes: dict[str, Node], built: set[str], taken: set[str], 
 
 def policy_job(node: Node, stages: Path, dirs: dict[str, Path]) -> PolicyJob:
     """A population-backend policy node as the job ``train_population`` takes."""
-    c, read = node.config, {arg: dirs[key] for arg, key in node.inputs.items()}  # reward_dir, discriminator_dir
-    return PolicyJob(Path(stages), c["task"], c["rl"], c["seed"], kl_penalty=c.get("kl_penalty", 0.0), **read)
+    c, read = node.config, {arg: dirs[key] for arg, key in node.inputs.items()}  # reward_dir, discriminator_dir, ensemble_dir
+    return PolicyJob(Path(stages), c["task"], c["rl"], c["seed"], kl_penalty=c.get("kl_penalty", 0.0),
+                     beta=c.get("beta", 0.0), **read)
 
 
 def population_groups(population: list[Node], nodes: dict[str, Node], stages: Path, dirs: dict[str, Path],
@@ -164,10 +166,17 @@ def row(cfg: PipelineConfig, b: Branch, dirs: dict[str, Path]) -> dict:
     model = RewardModel.load(d["reward"])
     columns = tasks.get(cfg.task).resolve(model.feature_names)
     pref, gt, pref_s, gt_s = (Trajectories.load(d[k] / "rollouts.npz") for k in ("pref_eval", "gt_eval", "pref_eval_stoch", "gt_eval_stoch"))
-    # The return PREF optimised: r̂ − λ·logit_D with the penalty, else r̂ itself.
+    # The return PREF optimised: r̂ − λ·logit_D with the penalty, the ensemble's mean − β·std, else r̂ itself.
     disc = dirs[b.discriminator] if b.discriminator else None
-    penalized = PenalizedReward(model, columns, Discriminator.load(disc), cfg.kl_penalty) if disc else None
-    objective = lambda t: penalized.returns(t.features, t.mask) if penalized else learned_returns(model, t, columns)  # noqa: E731
+    ensemble = dirs[b.ensemble] if b.ensemble else None
+    if disc:
+        penalized = PenalizedReward(model, columns, Discriminator.load(disc), cfg.kl_penalty)
+        objective = lambda t: penalized.returns(t.features, t.mask)  # noqa: E731
+    elif ensemble:
+        pessimistic = EnsembleReward.load(ensemble, cfg.ensemble.beta)
+        objective = lambda t: pessimistic.returns(t.features[..., columns], t.mask)  # noqa: E731
+    else:
+        objective = lambda t: learned_returns(model, t, columns)  # noqa: E731
     history = [history_entry(cfg.task, k, *(dirs[key] for key in keys)) for k, keys in enumerate(b.rounds)]
     return RunRow(
         feature_set=b.feature_set, seed=b.seed,
@@ -183,7 +192,8 @@ def row(cfg: PipelineConfig, b: Branch, dirs: dict[str, Path]) -> dict:
         success_pref_stoch=float(pref_s.success.mean()), success_gt_stoch=float(gt_s.success.mean()),
         random_return=_random_return(Trajectories.load(d["dataset"] / "test.npz")),
         mislabel_rate=metrics["labelling"]["mislabel_rate"],
-        stages={**{k: str(v) for k, v in d.items()}, **({"discriminator": str(disc)} if disc else {})},
+        stages={**{k: str(v) for k, v in d.items()}, **({"discriminator": str(disc)} if disc else {}),
+                **({"ensemble": str(ensemble)} if ensemble else {})},
         history=history or None,  # the online loop's rounds; the row reports the last one
     ).to_dict()
 

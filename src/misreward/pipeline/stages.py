@@ -25,24 +25,30 @@ from misreward.data.trajectories import Trajectories
 from misreward.diagnostics.kl import fit_discriminator
 from misreward.errors import check
 from misreward.evaluation.policy_eval import evaluate_policy, summarize
+from misreward.diagnostics.saliency import saliency_summary
 from misreward.pipeline.config import (DISCRIMINATOR_TRAJECTORIES, SPLITS, PipelineConfig, dataset_config,
-                                       discriminator_config, evaluation_config, policy_config, reward_config)
+                                       discriminator_config, drop_config, ensemble_config, evaluation_config,
+                                       policy_config, reward_config)
 from misreward.policy.algorithms import POLICY_FILE, RLConfig, load_policy, policy_fn, train_policy
 from misreward.policy.kl_penalty import PenalizedReward
 from misreward.reward import external
 from misreward.reward.discriminator import Discriminator
+from misreward.reward.ensemble import EnsembleReward
+from misreward.reward.model import RewardModel
 from misreward.reward.train import PreferenceSet, evaluate, train_reward
 
 PREFERENCES = "preferences.npz"  # a reward stage's labelled training pairs (``data.dataset_file``)
 
 
 def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Path | None = None,
-                 checkpoints: int = 0, kl_penalty: float = 0.0, discriminator_dir: Path | None = None) -> Path:
+                 checkpoints: int = 0, kl_penalty: float = 0.0, discriminator_dir: Path | None = None,
+                 ensemble_dir: Path | None = None, beta: float = 0.0) -> Path:
     """A policy trained on the true reward (``reward_dir`` None: GT / expert) or a learned one (PREF).
 
     ``checkpoints``: also save that many snapshots over training (see ``train_policy``).
     ``kl_penalty`` λ > 0 with ``discriminator_dir``: PREF on r̂ − λ·logit_D (``PenalizedReward``).
-    Either adds keys to the stage's config only when used, so default stages keep their hashes.
+    ``ensemble_dir``: PREF on that ensemble's mean − ``beta``·std (``EnsembleReward``).
+    Each adds keys to the stage's config only when used, so default stages keep their hashes.
     ``rl.chunk_steps`` trains in pieces kept beside the stage until it is done (``.HASH.pieces``):
     a rerun after an interruption goes on from the last finished piece.
     """
@@ -54,9 +60,10 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
 
         check(not checkpoints, "the population backend keeps no RL checkpoints; the T-REX data source needs an "
                                "expert with backend='sb3'")
-        return train_population([PolicyJob(root, task, rl, seed, reward_dir, kl_penalty, discriminator_dir)])[0]
+        return train_population([PolicyJob(root, task, rl, seed, reward_dir, kl_penalty, discriminator_dir,
+                                           ensemble_dir, beta)])[0]
     config = policy_config(task, rl, seed, reward_dir.name if reward_dir else None, checkpoints, kl_penalty,
-                           discriminator_dir.name if kl_penalty else None)
+                           discriminator_dir.name if kl_penalty else None, ensemble_dir.name if ensemble_dir else None, beta)
 
     def build(out: Path) -> None:
         reward_fn = columns = None
@@ -67,7 +74,10 @@ def policy_stage(root: Path, task: str, rl: RLConfig, seed: int, reward_dir: Pat
             if kl_penalty:  # the discriminator reads every feature column
                 reward_fn = PenalizedReward(model, columns, Discriminator.load(discriminator_dir), kl_penalty)
                 columns = np.arange(spec.dim)
-        desc = f"RL {'PREF' if reward_dir else 'GT'}{f' λ={kl_penalty:g}' if kl_penalty else ''} ({rl.algo}, seed {seed})"
+            if ensemble_dir is not None:  # its members read the cell's reward's columns
+                reward_fn = EnsembleReward.load(ensemble_dir, beta)
+        remedy = f" λ={kl_penalty:g}" if kl_penalty else f" ensemble β={beta:g}" if ensemble_dir else ""
+        desc = f"RL {'PREF' if reward_dir else 'GT'}{remedy} ({rl.algo}, seed {seed})"
         _, info = train_policy(task, rl, seed, out, reward_fn, columns, desc=desc, checkpoints=checkpoints,
                                pieces_dir=pieces_dir)
         if pieces_dir.exists():  # the stage keeps its pieces: the policy after each chunk of training
@@ -171,22 +181,84 @@ def preference_set(trajectories: Trajectories, columns: np.ndarray, teacher: str
     return data, labelling
 
 
-def reward_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set: str, seed: int) -> Path:
+def member_seed(seed: int, member: int) -> int:
+    """The training seed of an ensemble's member ``member``: the stage's own seed for member 0."""
+    return seed if not member else int(np.random.SeedSequence([seed, member]).generate_state(1)[0])
+
+
+def reward_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set: str, seed: int, member: int = 0,
+                 bootstrap: bool = False) -> Path:
     """Train and val pairs labelled by the configured teacher; test pairs by the oracle. The stage
-    keeps its labelled training pairs (``PREFERENCES``), which the online rounds extend."""
-    config = reward_config(cfg, dataset_dir.name, feature_set, seed)
+    keeps its labelled training pairs (``PREFERENCES``), which the online rounds extend.
+
+    An ensemble's member ``member`` > 0 trains on the same labels with its own seed (``member_seed``);
+    ``bootstrap``: on as many training pairs drawn from them with replacement (that seed's draw)."""
+    config = reward_config(cfg, dataset_dir.name, feature_set, seed, member, bootstrap)
     columns, names = tasks.get(cfg.task).resolve(feature_set), config["features"]
+    train_seed = member_seed(seed, member)
 
     def build(out: Path) -> None:
         splits = {s: Trajectories.load(dataset_dir / f"{s}.npz") for s in SPLITS}
         train, labelling = preference_set(splits["train"], columns, cfg.teacher, seed)
+        if bootstrap:
+            draw = np.random.default_rng(train_seed).integers(0, len(train.pairs), len(train.pairs))
+            train = PreferenceSet(train.features, train.pairs[draw], train.labels[draw], train.lengths)
         val, _ = preference_set(splits["val"], columns, cfg.teacher, seed + 1)
         test, _ = preference_set(splits["test"], columns, "oracle", 0)
-        model, metrics = train_reward(train, val, names, cfg.reward, seed)
+        model, metrics = train_reward(train, val, names, cfg.reward, train_seed)
         metrics["test_accuracy"] = evaluate(model, test)["accuracy"]
         metrics["labelling"] = labelling.stats()
         model.save(out)
-        dataset_file.save(training_preferences(splits["train"], labelling), out / PREFERENCES)
+        if not (member or bootstrap):  # the cell's own reward; the online rounds extend its pairs
+            dataset_file.save(training_preferences(splits["train"], labelling), out / PREFERENCES)
+        write_json(out / "metrics.json", metrics)
+
+    return run_stage(root, "rewards", config, build)
+
+
+def ensemble_stage(root: Path, task: str, dataset_dir: Path, member_dirs: list[Path]) -> Path:
+    """The members' models and their alignment over every step of the reward-learning (train)
+    trajectories (``EnsembleReward``); the policy's β is not part of it, so every β shares it."""
+    config = ensemble_config(dataset_dir.name, [d.name for d in member_dirs])
+
+    def build(out: Path) -> None:
+        members = [RewardModel.load(d) for d in member_dirs]
+        train = Trajectories.load(dataset_dir / "train.npz")
+        steps = train.features[train.mask][:, tasks.get(task).resolve(members[0].feature_names)]
+        mean, std = EnsembleReward.fit_alignment(members, steps)
+        EnsembleReward.save_stage(out, member_dirs, mean, std)
+        write_json(out / "metrics.json", {"members": [read_json(d / "metrics.json")["test_accuracy"] for d in member_dirs],
+                                          "mean": mean, "std": std})
+
+    return run_stage(root, "ensembles", config, build)
+
+
+def drop_selection(model: RewardModel, steps: np.ndarray, k: int) -> tuple[list[str], dict]:
+    """The ``k`` features of ``model`` that its gradient saliency ranks first along ``steps`` (n, D
+    of its columns): by importance, mean |∂r/∂x| × std(x) (``saliency_summary``), tags unseen."""
+    summary = saliency_summary(model.predict, steps[None], feature_names=model.feature_names)
+    return summary["ranking"][:k], dict(zip(summary["features"], map(float, summary["importance"])))
+
+
+def drop_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, reward_dir: Path, seed: int) -> Path:
+    """The reward of ``reward_dir`` retrained, with its teacher's labels and seed, without the
+    ``cfg.drop`` features its saliency along the reward-learning trajectories ranks first (``drop_selection``)."""
+    config = drop_config(cfg, dataset_dir.name, reward_dir.name, seed)
+
+    def build(out: Path) -> None:
+        spec, original = tasks.get(cfg.task), RewardModel.load(reward_dir)
+        splits = {s: Trajectories.load(dataset_dir / f"{s}.npz") for s in SPLITS}
+        steps = splits["train"].features[splits["train"].mask][:, spec.resolve(original.feature_names)]
+        dropped, importance = drop_selection(original, steps, cfg.drop)
+        names = [n for n in original.feature_names if n not in dropped]
+        columns = spec.resolve(names)
+        train, labelling = preference_set(splits["train"], columns, cfg.teacher, seed)
+        val, _ = preference_set(splits["val"], columns, cfg.teacher, seed + 1)
+        test, _ = preference_set(splits["test"], columns, "oracle", 0)
+        model, metrics = train_reward(train, val, names, cfg.reward, seed)
+        metrics.update(test_accuracy=evaluate(model, test)["accuracy"], labelling=labelling.stats(), dropped=dropped,
+                       saliency_importance=importance)
+        model.save(out)
         write_json(out / "metrics.json", metrics)
 
     return run_stage(root, "rewards", config, build)

@@ -7,11 +7,14 @@ from misreward.policy.algorithms import RLConfig
 
 
 def policy_config(task: str, rl: RLConfig, seed: int, reward: str | None = None, checkpoints: int = 0,
-                  kl_penalty: float = 0.0, discriminator: str | None = None) -> dict:
-    """A policy stage's config; ``reward`` and ``discriminator`` are stage names (directory names)."""
+                  kl_penalty: float = 0.0, discriminator: str | None = None, ensemble: str | None = None,
+                  beta: float = 0.0) -> dict:
+    """A policy stage's config; ``reward``, ``discriminator`` and ``ensemble`` are stage names (directory names)."""
     config = {"task": task, "rl": rl.resolved(), "seed": seed, "reward": reward}
     if checkpoints:
         config["checkpoints"] = int(checkpoints)
     if kl_penalty:
         config.update(kl_penalty=float(kl_penalty), discriminator=discriminator)
+    if ensemble:  # PREF on the ensemble's mean − β·std; ``reward`` stays the cell's own (member 0 or the first)
+        config.update(ensemble=ensemble, beta=float(beta))
     return config

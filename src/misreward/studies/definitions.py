@@ -17,6 +17,8 @@ path (``misreward.overrides``) or a function of the config, and any other dotted
   (``rl.steps``, ``expert.steps``): RL budgets.
 - ``data_source`` (noise | checkpoints), ``kl_penalty`` (λ), ``iterations`` (online rounds): the
   appendix's variants, fields of the same name.
+- ``ensemble`` (``ensemble.members``: K), ``ensemble_beta`` (β), ``bootstrap``, ``drop`` (k): the
+  mitigations study's remedies (``PipelineConfig.ensemble``, ``PipelineConfig.drop``).
 
 A user-defined study is a JSON file (``load_study_file``)::
 
@@ -64,6 +66,7 @@ FACTORS = {
     "hidden": "reward.hidden", "lr": "reward.lr", "weight_decay": "reward.weight_decay",
     "rl_steps": "rl.steps", "expert_steps": "expert.steps",
     "data_source": "data_source", "kl_penalty": "kl_penalty", "iterations": "iterations",
+    "ensemble": "ensemble.members", "ensemble_beta": "ensemble.beta", "bootstrap": "ensemble.bootstrap", "drop": "drop",
 }
 
 
@@ -96,6 +99,8 @@ class Study:
     task: str | None = "reacher"  # the default task (None: the blocks name the tasks)
     figure: str = "bars"  # bars | sensitivity | noise | capacity | table1
     base: dict = field(default_factory=dict)  # PipelineConfig overrides on top of the preset
+    preset: str | None = None  # the preset its cells start from, in place of the caller's (a JSON study's "preset")
+    seeds: int | None = None  # its number of seeds unless the caller gives one (a JSON study's "seeds")
 
 
 @dataclass
@@ -128,6 +133,9 @@ PAPER_TASKS = ["reacher", "feeding", "itch_scratching"]
 NOISE_TEACHERS = ["oracle", "stochastic:beta=1", "myopic:gamma=0.99", "skip:quantile=0.25", "mistakes:eps=0.1"]
 KL_LAMBDAS = [0, 0.01, 0.1, 1, 10]
 ITERATIONS = 5  # the paper ran 50 rounds; each round costs a policy fine-tune
+ENSEMBLE_MEMBERS = 5  # Coste et al.'s ensembles are of 5 reward models
+ENSEMBLE_BETAS = [0, 1, 3]  # pessimism: the mean, then one and three stds below it
+DROPPED = [1, 2, 4]  # features removed from the reward, the most salient first
 CAPACITIES = ["linear", "64", "128x64", "256x256", "256x256x256", "256x256x256x256"]
 
 STUDIES: dict[str, Study] = {s.name: s for s in [
@@ -163,6 +171,18 @@ STUDIES: dict[str, Study] = {s.name: s for s in [
           [Block({"iterations": [0, ITERATIONS], "feature_set": ["full", "causal"]})],
           # the online loop fine-tunes an SB3 policy; offline cells train the same way to compare
           base={"rl.backend": "sb3"}),
+    Study("mitigations", "Remedies on the reward the paper shows to fail (full features): a pessimistic ensemble of 5 "
+          "rewards (mean - beta x std, beta in {0, 1, 3}, members by seed or by bootstrap resample), the reward retrained "
+          "without the 1, 2 or 4 features its saliency ranks first, the frozen-discriminator KL penalty (lambda 1) and "
+          "the online loop (SB3, with its own GT), each against the unmitigated PREF and GT.",
+          [Block({"feature_set": ["full"]}, "unmitigated"),
+           Block({"ensemble": [ENSEMBLE_MEMBERS], "ensemble_beta": ENSEMBLE_BETAS, "bootstrap": ["false", "true"],
+                  "feature_set": ["full"]}, "ensemble"),
+           Block({"drop": DROPPED, "feature_set": ["full"]}, "drop"),
+           Block({"kl_penalty": [1], "feature_set": ["full"]}, "klpenalty"),
+           # the online loop fine-tunes an SB3 policy: its cells train their offline PREF and GT on SB3 too
+           Block({"iterations": [ITERATIONS], "rl.backend": ["sb3"], "feature_set": ["full"]}, "online")],
+          preset="demo-population", seeds=3),
 ]}
 
 
@@ -213,9 +233,8 @@ def load_study_file(path) -> Study:
     check(isinstance(base, dict), f"study file {path}: 'base' must be an object of PipelineConfig fields")
     study = Study(str(data.get("name", path.stem)), str(data.get("description", f"user study {path.name}")), blocks,
                   task=data.get("task", "reacher"), figure=str(data.get("figure", "bars")), base=base)
-    study.file_seeds = data.get("seeds")  # type: ignore[attr-defined]
-    study.file_preset = data.get("preset")  # type: ignore[attr-defined]
-    check(study.file_seeds is None or (isinstance(study.file_seeds, int) and study.file_seeds >= 1),
+    study.seeds, study.preset = data.get("seeds"), data.get("preset")
+    check(study.seeds is None or (isinstance(study.seeds, int) and not isinstance(study.seeds, bool) and study.seeds >= 1),
           f"study file {path}: 'seeds' must be a positive integer")
     validate(study)
     return study
@@ -254,7 +273,7 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
     uncrossed = set(overrides) - {k for b in study.blocks for k in b.factors} - {"feature_set"}
     check(not uncrossed, f"study {study.name} does not cross {', '.join(sorted(uncrossed))}: --factor only replaces "
           "the values of factors the study crosses; set other values in a JSON study's 'base'")
-    preset = getattr(study, "file_preset", None) or preset
+    preset = study.preset or preset
 
     def config_for(task_name: str | None) -> PipelineConfig:  # the preset with the task's own RL
         cfg = pipeline.preset(preset, task=task_name) if base is None else replace(base, task=task_name or base.task)
@@ -263,7 +282,7 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
         return cfg
 
     cfg0 = config_for(None)
-    seeds = seeds if seeds is not None else getattr(study, "file_seeds", None)
+    seeds = seeds if seeds is not None else study.seeds
     seed_list = tuple(range(seeds)) if seeds is not None else cfg0.seeds
     check(len(seed_list) >= 1, f"--seeds must be >= 1; got {seeds}")
     if task is not None:

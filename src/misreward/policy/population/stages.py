@@ -51,11 +51,14 @@ class PolicyJob:
     reward_dir: Path | None = None  # a reward stage (PREF); None: the true reward (GT)
     kl_penalty: float = 0.0  # λ > 0: PREF on r̂ − λ·logit of ``discriminator_dir``'s discriminator
     discriminator_dir: Path | None = None
+    ensemble_dir: Path | None = None  # a reward ensemble stage: PREF on its mean − beta·std
+    beta: float = 0.0
 
     def config(self) -> dict:
         return policy_config(self.task, self.rl, self.seed, self.reward_dir.name if self.reward_dir else None,
                              kl_penalty=self.kl_penalty,
-                             discriminator=self.discriminator_dir.name if self.kl_penalty else None)
+                             discriminator=self.discriminator_dir.name if self.kl_penalty else None,
+                             ensemble=self.ensemble_dir.name if self.ensemble_dir else None, beta=self.beta)
 
     @property
     def directory(self) -> Path:
@@ -76,6 +79,10 @@ class PolicyJob:
 
             penalized = PenalizedReward(model, columns, Discriminator.load(self.discriminator_dir), self.kl_penalty)
             return Member(self.seed, penalized, np.arange(spec.dim))
+        if self.ensemble_dir is not None:  # its members read the cell's reward's columns
+            from misreward.reward.ensemble import EnsembleReward
+
+            return Member(self.seed, EnsembleReward.load(self.ensemble_dir, self.beta), columns)
         return Member(self.seed, model.predict, columns)
 
 
