@@ -2,6 +2,7 @@
 (mean − β·std of their aligned per-step rewards) that PREF trains on with SB3 and with the
 population backend, and the reward retrained without the features its saliency ranks first."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -20,13 +21,16 @@ from misreward.policy.algorithms import RLConfig, make_env
 from misreward.reward.ensemble import EnsembleReward
 from misreward.reward.model import RewardModel
 from misreward.reward.train import RewardConfig
-from misreward.studies import STUDIES, build_cells
+from misreward.studies import STUDIES, build_cells, load_results, run_study
+from misreward.studies.definitions import select_blocks
 
 RL = RLConfig("sac", 600, kwargs={"learning_starts": 100})
 POP = RLConfig("sac", 600, 2, {"learning_starts": 100, "batch_size": 32, "policy_kwargs": {"net_arch": [16, 16]}},
                backend="population")
 TINY = dict(size=12, n_val=6, n_test=6, eval_episodes=4, expert=RL, rl=RL, reward=RewardConfig(max_epochs=5),
             feature_sets=("full",))
+
+DIAG = {"bootstrap": 50, "epic_samples": 512, "kl_trajectories": 20}
 
 
 def tiny(**kw):
@@ -137,6 +141,18 @@ def test_drop_retrains_the_reward_without_its_most_salient_features(root):
     assert dropped.feature_names == [n for n in original.feature_names if n not in selected]
     assert len(dropped.feature_names) == len(original.feature_names) - 2
     assert read_json(st["pref"] / "config.json")["config"]["reward"] == st["reward"].name
+
+
+def test_the_study_runs_its_cells_on_the_runs_stages(root, ensemble_run):
+    study = select_blocks(STUDIES["mitigations"], ["unmitigated", "ensemble", "drop"])
+    res = run_study(study, root, base=tiny(), seeds=1, workers=0, diagnostics=DIAG,
+                    overrides={"ensemble": [3], "ensemble_beta": [1], "bootstrap": ["false"], "drop": [2]})
+    assert res.ok and len(res.finished) == 3
+    df = load_results(root, "mitigations").set_index("block")
+    assert json.loads(df.loc["ensemble", "stages"])["pref"] == ensemble_run["stages"]["pref"]  # the run's stages, reused
+    assert df.loc["unmitigated", "objective_pref"] == df.loc["unmitigated", "learned_pref"]
+    assert df.loc["ensemble", "objective_pref"] == pytest.approx(ensemble_run["objective_pref"])
+    assert json.loads(df.loc["drop", "stages"])["reward"] != json.loads(df.loc["unmitigated", "stages"])["reward"]
 
 
 def test_the_study_prices_its_cells_with_plan(tmp_path, capsys):
