@@ -4,7 +4,9 @@ stage builds on which is written in ``pipeline.graph``, not here.
 
 The appendix's variants are arguments: ``dataset_stage`` with a checkpoints policy stage takes the
 train / val trajectories from the expert's RL checkpoints, ``policy_stage`` with ``kl_penalty`` and a
-discriminator stage trains PREF on r̂ − λ·logit_D.
+discriminator stage trains PREF on r̂ − λ·logit_D. The mitigations study's remedies: ``ensemble_stage``
+(reward stages of several seeds or bootstrap resamples, aligned) and ``drop_stage`` (a reward
+retrained without its most salient features).
 """
 
 from __future__ import annotations
@@ -23,9 +25,9 @@ from misreward.data.pairs import all_pairs
 from misreward.data.rollouts import noise_injection
 from misreward.data.trajectories import Trajectories
 from misreward.diagnostics.kl import fit_discriminator
+from misreward.diagnostics.saliency import saliency_summary
 from misreward.errors import check
 from misreward.evaluation.policy_eval import evaluate_policy, summarize
-from misreward.diagnostics.saliency import saliency_summary
 from misreward.pipeline.config import (DISCRIMINATOR_TRAJECTORIES, SPLITS, PipelineConfig, dataset_config,
                                        discriminator_config, drop_config, ensemble_config, evaluation_config,
                                        policy_config, reward_config)
