@@ -1,7 +1,7 @@
 """Presets follow the task: each task's RL (algorithm, budget, hyper-parameters) per preset."""
 
 from misreward import pipeline
-from misreward.studies.commands import add_run_options
+from misreward.cli.run import add_run_options
 from misreward.studies.definitions import build_cells, get_study
 from misreward.tasks.assistive.base import PAPER_PPO
 
@@ -25,7 +25,7 @@ def test_table1_cells_use_each_tasks_rl():
 def test_cli_algo_override_drops_the_other_algorithms_kwargs():
     import argparse
 
-    from misreward.studies.commands import config_from_args
+    from misreward.cli.run import config_from_args
 
     p = argparse.ArgumentParser()
     add_run_options(p, "paper")

@@ -12,7 +12,7 @@ from misreward.evaluation.table import STOCHASTIC_COLUMNS, aggregate, format_tab
 from misreward.evaluation.verdicts import HIGH_TEST_ACCURACY
 from misreward.policy.algorithms import RLConfig
 from misreward.reward.train import RewardConfig
-from misreward.studies.commands import config_from_args
+from misreward.cli.run import config_from_args
 from misreward.cli import build_parser
 
 TINY = dict(size=8, n_val=4, n_test=4, eval_episodes=4, feature_sets=("full",), expert=RLConfig("sac", 1200),

@@ -12,19 +12,31 @@ screen of one rewards stage:
   and ``expert_rank`` (where the learned reward puts the expert among the behaviours; 1 = first);
 * ``saliency``: the features the reward leans on most over the reward-learning steps.
 
-``misreward study NAME --screen`` screens every cell of a study (``studies.runner``).
+``misreward study NAME --screen`` screens every cell of a study (``studies.runner``). ``pre_rl`` is
+the same look at a reward trained elsewhere (``misreward check``, ``pipeline.check``): preference
+accuracy on each split's oracle-labelled pairs, the probes, EPIC and saliency.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from misreward.artifacts import read_json
+from misreward.data.dataset_file import SPLITS
+from misreward.data.pairs import all_pairs
 from misreward.data.trajectories import Trajectories
 from misreward.diagnostics.behaviours import behaviour_probe
-from misreward.diagnostics.run import ascent_probe, epic_to_true, guarded, load_trajectories
+from misreward.diagnostics.epic import epic_distance, feature_reward, transitions
+from misreward.diagnostics.probes import probe
+from misreward.diagnostics.run import action_bounds, action_columns, ascent_probe, epic_to_true, guarded, load_trajectories
 from misreward.diagnostics.saliency import SelectColumns, saliency_summary
+from misreward.errors import MisrewardError
+from misreward.evaluation.policy_eval import learned_returns
 from misreward.reward import external
+from misreward.teachers import label
+from misreward.threads import torch_threads
 
 TOP_FEATURES = 5
 
@@ -54,6 +66,37 @@ def screen_reward(reward_dir, dataset_dir, spec, expert: Trajectories | None = N
                        "n": len(behaviours.get("behaviours", {}))},
         "saliency": ranking[:TOP_FEATURES],
     }
+
+
+def preference_accuracy(reward, trajectories: Trajectories, columns: np.ndarray) -> float:
+    """Share of the strictly ordered pairs (oracle, by true return) that ``reward``'s returns order alike."""
+    labelling = label(trajectories.rewards, all_pairs(len(trajectories)), "oracle", 0, trajectories.lengths)
+    returns = learned_returns(reward, trajectories, columns)
+    logits = returns[labelling.pairs[:, 1]] - returns[labelling.pairs[:, 0]]
+    strict = labelling.labels != 0.5
+    return float(((logits > 0) == (labelling.labels > 0.5))[strict].mean()) if strict.any() else float("nan")
+
+
+def pre_rl(reward, spec, dataset_dir: Path, seed: int, epic_samples: int = 4096, bootstrap: int = 1000) -> dict:
+    """What can be said of a reward on a task's data before any RL."""
+    columns = spec.resolve(reward.feature_names)
+    splits = {s: Trajectories.load(dataset_dir / f"{s}.npz") for s in SPLITS}
+    train = splits["train"]
+    learned = SelectColumns(reward, columns, spec.dim)  # on the task's full features
+    acts = action_columns(spec)
+    with torch_threads(1):
+        out = {f"{s}_acc": preference_accuracy(reward, t, columns) for s, t in splits.items()}
+        out["probe"] = probe(learned, spec.true_reward, train.features, train.lengths, spec.columns,
+                             bounds=action_bounds(spec, acts), seed=seed)
+        out["epic_reward_learning"] = epic_distance(
+            feature_reward(spec.true_reward, acts, spec.dim), feature_reward(learned, acts, spec.dim),
+            *transitions(train.features, train.lengths, acts), n_samples=epic_samples, bootstrap=bootstrap, seed=seed).to_dict()
+        out["saliency_ranking"] = saliency_summary(reward, train.features[:, :, columns], train.lengths, reward.feature_names)["ranking"]
+    try:  # scripted behaviours against the dataset's best trajectories, where the task has them
+        out["behaviours"] = behaviour_probe(spec, reward.predict, reward.feature_names, dataset=train, seed=seed)
+    except MisrewardError as e:
+        out["behaviours"] = {"error": str(e)}
+    return out
 
 
 SCREEN_COLUMNS = ["cell", "seed", "test acc", "mislabelled", "EPIC RewL", "probe", "expert rank", "flagged", "leans on"]

@@ -1,26 +1,8 @@
-"""``misreward report DIR``: static HTML pages (with PNG figures and rollout GIFs) for the studies
-and runs under a results root, or for one run directory."""
+"""``misreward findings``: docs/studies' summary table and count, regenerated from docs/studies/data."""
 
 from __future__ import annotations
 
 from pathlib import Path
-
-
-def _report(args) -> None:
-    from misreward.reports.html import render
-
-    index = render(args.dir, args.out, gifs=not args.no_gifs, diagnose=args.diagnose)
-    print(f"report: {index}")
-
-
-def add_commands(sub) -> None:
-    p = sub.add_parser("report", help="HTML report (tables, figures, rollout GIFs) of the studies and runs under DIR")
-    p.add_argument("dir", type=Path, help="a results root (e.g. misreward_runs) or one run directory (root/runs/<name>)")
-    p.add_argument("--out", type=Path, help="report directory (default: DIR/report)")
-    p.add_argument("--no-gifs", action="store_true", help="skip the offscreen rollout GIFs")
-    p.add_argument("--diagnose", action="store_true", help="run the diagnostics for runs that have none yet")
-    p.set_defaults(func=_report)
-    add_findings_command(sub)
 
 
 def _findings(args) -> None:
@@ -36,7 +18,7 @@ def _findings(args) -> None:
     print(("changed: " + ", ".join(map(str, changed))) if changed else "findings: up to date")
 
 
-def add_findings_command(sub) -> None:
+def add_commands(sub) -> None:
     p = sub.add_parser("findings", help="regenerate docs/studies' summary table and count from docs/studies/data "
                                         "(optionally after exporting a study store's cells there)")
     p.add_argument("--root", type=Path, default=Path("."), help="the repository root (default: .)")

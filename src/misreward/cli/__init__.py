@@ -1,7 +1,8 @@
 """The ``misreward`` command line: each subcommand calls the same function as the Python API.
 
-Subcommands live in the stage packages (``<stage>/commands.py``); each module offers
-``add_commands(subparsers)`` and sets ``func`` on its parsers.
+The top layer: one module per command here (``cli/<command>.py``), the only place argparse lives;
+each offers ``add_commands(subparsers)`` and sets ``func`` on its parsers. The stage packages
+below know nothing of it.
 """
 
 from __future__ import annotations
@@ -16,14 +17,17 @@ from misreward.artifacts import VERIFY_ENV
 from misreward.errors import MisrewardError
 from misreward.progress import configure_logging, interrupts_kept
 
-COMMAND_MODULES = [
-    "misreward.tasks.commands",
-    "misreward.reward.commands",
-    "misreward.studies.commands",
-    "misreward.diagnostics.commands",
-    "misreward.teachers.commands",
-    "misreward.reports.commands",
-    "misreward.evaluation.check",
+COMMAND_MODULES = [  # in the order of ``misreward --help`` (and of docs/guide/cli.md)
+    "misreward.cli.tasks",
+    "misreward.cli.reward",
+    "misreward.cli.run",
+    "misreward.cli.study",
+    "misreward.cli.diagnose",
+    "misreward.cli.probe",
+    "misreward.cli.label",
+    "misreward.cli.report",
+    "misreward.cli.findings",
+    "misreward.cli.check",
 ]
 
 
@@ -76,7 +80,3 @@ def _one_line(e: OSError) -> str:
     """``No space left on device: /path`` (the OS's words and the path), not a traceback."""
     where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f is not None)
     return f"{e.strerror or type(e).__name__}{': ' + where if where else ''}"
-
-
-if __name__ == "__main__":
-    sys.exit(main())
