@@ -156,22 +156,22 @@ def check_fields(obj: Any, prefix: str = "") -> None:
             check_value(path, getattr(obj, attr))
 
 
-def check_config(cfg) -> None:
-    """Every ranged field of a PipelineConfig, its RL, reward and online configs."""
+def check_config(cfg, algorithms: dict) -> None:
+    """Every ranged field of a PipelineConfig, its RL, reward and online configs; ``algorithms``
+    (``policy.weights.ALGORITHMS``, passed in: this module sits below ``policy``) name the SB3 classes."""
     check_fields(cfg)
     for part in ("rl", "expert", "reward", "online"):
         check_fields(getattr(cfg, part), part)
     for part in ("rl", "expert"):
-        check_kwargs(part, getattr(cfg, part))
+        check_kwargs(part, getattr(cfg, part), algorithms)
 
 
-def check_kwargs(part: str, rl) -> None:
-    """``rl.kwargs`` (an RLConfig's, at ``part``) names arguments of its SB3 algorithm's constructor,
-    and those with a rule (``kwargs.NAME``) are in range; schedules (callables) are SB3's to check."""
-    from misreward.policy.algorithms import ALGORITHMS  # SB3: imported once a config is checked
-
+def check_kwargs(part: str, rl, algorithms: dict) -> None:
+    """``rl.kwargs`` (an RLConfig's, at ``part``) names arguments of its SB3 algorithm's constructor
+    (in ``algorithms``, name -> class), and those with a rule (``kwargs.NAME``) are in range;
+    schedules (callables) are SB3's to check."""
     check(isinstance(rl.kwargs, dict), f"{part}.kwargs must be an object of SB3 constructor arguments; got {rl.kwargs!r}")
-    algo = ALGORITHMS.get(str(rl.algo).lower())
+    algo = algorithms.get(str(rl.algo).lower())
     if algo is None:
         return  # RLConfig.resolved names the algorithms
     known = sorted(set(inspect.signature(algo.__init__).parameters) - OWN_ARGUMENTS)

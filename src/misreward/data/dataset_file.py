@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from misreward.artifacts import atomic_dir, atomic_file, stage_file
+from misreward.data.pairs import mislabel_rate
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError, check
 
@@ -95,8 +96,6 @@ class PreferenceDataset:
 
     def stats(self) -> dict:
         """Counts, and the mislabel rate against the oracle on the stored true rewards."""
-        from misreward.teachers import mislabel_rate
-
         return {"teacher": self.teacher, "seed": self.seed, "n_trajectories": len(self.trajectories),
                 "n_pairs": int(len(self.pairs)), "n_skipped": self.n_skipped, "n_ties": int((self.labels == 0.5).sum()),
                 "mislabel_rate": mislabel_rate(self.trajectories.returns(), self.pairs, self.labels),

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from typing import Callable, Sequence
 
-import gymnasium as gym
 import numpy as np
 
 from misreward import tasks
@@ -16,12 +15,6 @@ from misreward.data.trajectories import Trajectories
 from misreward.progress import Progress
 
 Policy = Callable[[np.ndarray], np.ndarray]  # batch of observations -> batch of actions
-
-
-def _random_actions(space: gym.Space, n: int, rng: np.random.Generator) -> np.ndarray:
-    if isinstance(space, gym.spaces.Discrete):
-        return space.start + rng.integers(space.n, size=n)
-    return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(space.dtype)
 
 
 def rollout(task: str, policy: Policy | None, n_episodes: int, epsilon: float = 0.0, seed: int = 0,
@@ -41,10 +34,10 @@ def rollout(task: str, policy: Policy | None, n_episodes: int, epsilon: float = 
         obs = np.stack([envs[k].reset(seed=seed * 100_003 + i)[0] for k, i in enumerate(batch)])
         alive = np.ones(len(batch), bool)
         for t in range(T):
-            actions = _random_actions(space, len(batch), rng) if policy is None else np.asarray(policy(obs))
+            actions = tasks.random_actions(space, len(batch), rng) if policy is None else np.asarray(policy(obs))
             if policy is not None and epsilon > 0:
                 noisy = rng.random(len(batch)) < epsilon
-                actions[noisy] = _random_actions(space, int(noisy.sum()), rng)
+                actions[noisy] = tasks.random_actions(space, int(noisy.sum()), rng)
             for k, i in enumerate(batch):
                 if not alive[k]:
                     continue

@@ -17,6 +17,7 @@ from misreward.errors import MisrewardError, check
 from misreward.overrides import apply
 from misreward.policy.algorithms import RLConfig, check_compatible
 from misreward.policy.stage_config import policy_config  # noqa: F401  (the policy stages' config, beside the others here)
+from misreward.policy.weights import ALGORITHMS
 from misreward.reward.train import RewardConfig, check_folds
 from misreward.validation import (GRAPH_BRANCH_BYTES, PAIR_BYTES, check_config, check_memory, check_reward_memory, check_value,
                                   pairs_bytes)
@@ -170,7 +171,7 @@ def check_variants(cfg: PipelineConfig) -> None:
 def check_run(cfg: PipelineConfig) -> None:
     """Fail on bad names, sizes and ranges before any training (one line; see ``validation.RULES``),
     and on sizes whose arrays would not fit in memory (with the estimate)."""
-    check_config(cfg)
+    check_config(cfg, ALGORITHMS)
     spec = tasks.get(cfg.task)
     widths = [len(spec.resolve(fs)) for fs in cfg.feature_sets]
     n = size_to_count(cfg.size)

@@ -132,6 +132,13 @@ def make(name: str, **kwargs) -> gym.Env:
     return gym.make(get(name).env_id, **kwargs)
 
 
+def random_actions(space: gym.Space, n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` actions drawn uniformly from ``space`` (the noise of ``data.rollouts``, the random behaviour)."""
+    if isinstance(space, gym.spaces.Discrete):
+        return space.start + rng.integers(space.n, size=n)
+    return rng.uniform(space.low, space.high, size=(n, *space.shape)).astype(space.dtype)
+
+
 register(reacher.SPEC, "misreward.tasks.reacher:make_env")
 register(lunar_lander.SPEC, "misreward.tasks.lunar_lander:make_env")
 register(half_cheetah.SPEC, "misreward.tasks.half_cheetah:make_env")

@@ -14,8 +14,8 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from misreward.data.rollouts import _random_actions
 from misreward.errors import MisrewardError
+from misreward.tasks import random_actions
 from misreward.tasks.assistive import scripted
 
 Controller = Callable[[object, np.ndarray, int], np.ndarray]
@@ -27,7 +27,7 @@ class Behaviour(NamedTuple):
 
 
 def _random(rng):
-    return lambda env, obs, t: _random_actions(env.action_space, 1, rng)[0]
+    return lambda env, obs, t: random_actions(env.action_space, 1, rng)[0]
 
 
 def _constant(action):

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from misreward.data.pairs import mislabel_rate, oracle_labels
 from misreward.errors import check
-from misreward.teachers.noise import (discounted_returns, flip_mask, oracle_labels, skip_mask, stochastic_labels,
-                                      tie_mask)
+from misreward.teachers.noise import discounted_returns, flip_mask, skip_mask, stochastic_labels, tie_mask
 from misreward.teachers.spec import Stage, canonical, parse
 
 __all__ = ["Labelling", "label", "oracle_labels", "parse", "canonical", "Stage", "mislabel_rate"]
@@ -47,17 +47,6 @@ class Labelling:
     def stats(self) -> dict:
         return {"teacher": self.teacher, "seed": self.seed, "n_pairs": int(len(self.pairs)),
                 "n_skipped": self.n_skipped, "n_ties": self.n_ties, "mislabel_rate": self.mislabel_rate}
-
-
-def mislabel_rate(true_returns: np.ndarray, pairs: np.ndarray, labels: np.ndarray) -> float:
-    """Mean |label - oracle label| over pairs with a strict oracle preference: the chance that a
-    label drawn from the (possibly soft) label disagrees with the oracle; a 0.5 tie counts half.
-    0.0 when no pair has a strict preference."""
-    oracle = oracle_labels(true_returns, pairs)
-    strict = oracle != 0.5
-    if not strict.any():
-        return 0.0
-    return float(np.abs(labels[strict].astype(np.float64) - oracle[strict]).mean())
 
 
 def _check_inputs(rewards: np.ndarray, pairs: np.ndarray, seed: int, lengths: np.ndarray | None) -> None:

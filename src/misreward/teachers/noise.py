@@ -8,11 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def oracle_labels(returns: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-    """1 where the second trajectory has the higher return, 0 where lower, 0.5 on exact ties."""
-    ri, rj = returns[pairs[:, 0]], returns[pairs[:, 1]]
-    return ((rj > ri) + 0.5 * (rj == ri)).astype(np.float32)
+from misreward.data.pairs import oracle_labels
 
 
 def preference_probability(returns: np.ndarray, pairs: np.ndarray, beta: float) -> np.ndarray:

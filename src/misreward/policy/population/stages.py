@@ -71,7 +71,7 @@ class PolicyJob:
         model, spec = RewardModel.load(self.reward_dir), tasks.get(self.task)
         columns = spec.resolve(model.feature_names)
         if self.kl_penalty:  # the discriminator reads every feature column
-            from misreward.diagnostics.kl import Discriminator
+            from misreward.reward.discriminator import Discriminator
             from misreward.policy.kl_penalty import PenalizedReward
 
             penalized = PenalizedReward(model, columns, Discriminator.load(self.discriminator_dir), self.kl_penalty)
