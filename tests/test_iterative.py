@@ -19,7 +19,8 @@ from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError
 from misreward.pipeline import OnlineConfig
 from misreward.policy.algorithms import RLConfig, finetune_policy, load_policy, train_policy
-from misreward.reports.rounds import history_table, rounds_figure
+from misreward.reports.figures import rounds_figure
+from misreward.reports.rounds import history_table
 from misreward.reward.model import RewardModel
 from misreward.reward.train import PreferenceSet, RewardConfig, train_reward
 from misreward.studies import load_results, run_study

@@ -15,7 +15,7 @@ from misreward.errors import MisrewardError
 from misreward.evaluation.policy_eval import learned_returns
 from misreward.policy.algorithms import RLConfig, make_env
 from misreward.policy.kl_penalty import PenalizedReward
-from misreward.reports.html import Media
+from misreward.reports.primitives import Media
 from misreward.reports.study_report import study_figure, study_summary
 from misreward.reward import discriminator
 from misreward.reward.model import RewardModel

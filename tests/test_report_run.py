@@ -16,7 +16,8 @@ from misreward.diagnostics import diagnose_run
 from misreward.policy.algorithms import RLConfig
 from misreward.data.trajectories import Trajectories
 from misreward.reports.rollouts import clip_plan, quantile_episodes, side_by_side_gif
-from misreward.reports.run_report import sig, summary_sentences, verdict_line, verdict_sentence, write_report
+from misreward.reports.primitives import sig
+from misreward.reports.run_report import summary_sentences, verdict_line, verdict_sentence, write_report
 from misreward.reward.train import RewardConfig
 
 from browser import needs_chromium, screenshot, seen

@@ -214,7 +214,7 @@ def test_screen_trains_only_the_rewards_and_probes_them_before_rl(root, capsys, 
     assert table.count("| full · oracle |") == 1 and table.count("| full · mistakes:eps=0.3 |") == 1
     assert not (root / "results" / "screened" / "study.json").exists()  # a screen adds no cells to the study
     # a screened study has a report page before any of its RL: the table and what RL has not decided yet
-    from misreward.reports.html import Media
+    from misreward.reports.primitives import Media
     from misreward.reports.study_report import render_study
 
     assert "screened" in store.studies(root)

@@ -1,6 +1,8 @@
-"""The studies' figures in the paper's form, from a seed-aggregated summary (``studies.aggregate``):
+"""Every figure of the report pages, and the one place the reports set matplotlib's offscreen backend.
+
+The studies' figures in the paper's form, from a seed-aggregated summary (``studies.aggregate``):
 bars with 95% bootstrap intervals, sensitivity lines (distractors kept, KL penalty λ), grouped
-noise / capacity bars."""
+noise / capacity bars; the online rounds of an iterative study; a run's returns per feature set."""
 
 from __future__ import annotations
 
@@ -10,6 +12,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+
+from misreward.errors import check  # noqa: E402
+from misreward.reports.rounds import GT_COLUMNS, METRICS, history_table  # noqa: E402
 
 PREF, GT = "tab:red", "tab:blue"
 
@@ -79,6 +84,43 @@ def sensitivity_line(s: pd.DataFrame, x: str = "distractors_kept", title: str = 
         ax.set_title(name)
     axes[0].legend()
     fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def rounds_figure(df: pd.DataFrame, title: str = ""):
+    """The per-round curves of a study's rows; one line per feature set."""
+    table = history_table(df)
+    check(len(table) > 0, "no cell has online rounds (iterations > 0) to draw")
+    means = table.groupby(["feature_set", "round"], as_index=False)[list(METRICS)].mean()
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.6 * len(METRICS), 3.2))
+    for ax, (metric, name) in zip(axes, METRICS.items()):
+        for fs, g in means.groupby("feature_set"):
+            ax.plot(g["round"], g[metric], marker="o", label=fs)
+        if metric in GT_COLUMNS:  # one GT policy per seed, whatever the feature set
+            ax.axhline(df[GT_COLUMNS[metric]].mean(), ls="--", lw=1, color="k", label="GT")
+        ax.set_title(name)
+        ax.set_xlabel("round")
+    axes[1].legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def returns_figure(groups: dict[str, dict]):
+    """True return, learned return and success of PREF and GT per feature set (mean ± std over seeds)."""
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    names = list(groups)
+    x = np.arange(len(names))
+    for ax, (metric, title) in zip(axes, (("true", "True return"), ("learned", "Learned return"), ("success", "Success"))):
+        for k, (who, color) in enumerate((("pref", PREF), ("gt", GT))):
+            means = [groups[n][f"{metric}_{who}"] for n in names]
+            stds = [groups[n][f"{metric}_{who}_std"] for n in names]
+            ax.bar(x + (k - 0.5) * 0.38, means, 0.38, yerr=stds, color=color, label=who.upper(), capsize=3)
+        ax.set_xticks(x, names)
+        ax.set_title(title)
+        ax.axhline(0, color="k", lw=0.5)
+    axes[0].legend()
     fig.tight_layout()
     return fig
 

@@ -4,86 +4,27 @@ and every run under a results root, figures as PNG and rollouts as GIF next to t
 Layout of ``DIR/report/``: ``index.html``, ``study_<name>.html`` per study, ``run_<name>.html`` per
 run (``DIR/runs/**/results.json``), and ``media/`` with every PNG and GIF (relative links).
 
-Pages are Jinja2 templates (``reports/templates``) filled with data: tables are ``Table`` objects
-built from the numbers, never HTML strings, and every value is escaped by the template engine."""
+The site builder: it finds the runs and studies and writes a page for each (``run_report``,
+``study_report``, filled from the templates with ``primitives``) and the index."""
 
 from __future__ import annotations
 
 import logging
-import re
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
-
-import jinja2
 
 from misreward.artifacts import StageLoadError, atomic_dir, read_json
 from misreward.errors import check
-from misreward.reports.rollouts import try_gif
+from misreward.reports.primitives import Media, slug, write_page
+from misreward.reports.run_report import load_diagnostics, run_context
+from misreward.reports.study_report import render_study
 from misreward.studies import store
 
 log = logging.getLogger("misreward")
-TEMPLATES = jinja2.Environment(loader=jinja2.PackageLoader("misreward.reports", "templates"), autoescape=True,
-                               undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
-
-
-def slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._=-]+", "_", text).strip("_")[:120] or "x"
-
-
-@dataclass
-class Link:
-    text: str
-    href: str
-
-
-@dataclass
-class Table:
-    header: list[str]
-    rows: list[list]  # cells: text (escaped) or a Link
-    left: int = 1  # the first columns are labels, aligned left; numbers align right
-    classes: list[str] | None = None  # a CSS class per row ("bad": a misidentified row)
-    caption: str = ""
-
-
-@dataclass
-class Figure:
-    src: str  # a file name in media/
-    caption: str = ""
-
-
-def write_page(path: Path, template: str, title: str, index: bool = True, **context) -> Path:
-    """Fill ``template`` (its ``title``, a link to ``index.html`` when ``index``) and write it to ``path``."""
-    path.write_text(TEMPLATES.get_template(template).render(title=title, index=index, **context))
-    return path
-
-
-class Media:
-    def __init__(self, report_dir: Path, gifs: bool = True):
-        self.dir = Path(report_dir) / "media"
-        self.dir.mkdir(parents=True, exist_ok=True)
-        self.gifs = gifs
-
-    def copy(self, src: Path, name: str) -> str | None:
-        if not Path(src).exists():
-            return None
-        shutil.copyfile(src, self.dir / name)
-        return name
-
-    def rollout(self, task: str, stages: dict) -> dict | None:
-        """The PREF | GT rollout GIF of a row (cached by its stage directories): its file ``name``,
-        its still's, and per-episode figures (``rollouts.try_gif``)."""
-        if not self.gifs:
-            return None
-        name = f"rollout_{Path(stages['pref']).name}_{Path(stages['gt']).name}.gif"
-        out = try_gif(task, stages, self.dir / name)
-        return out and {**out, "name": name, "still_name": Path(name).with_suffix(".png").name}
 
 
 # -- a run -------------------------------------------------------------------------------------
 def render_run(run_dir: Path, report_dir: Path, media: Media, name: str, diagnose: bool = False) -> Path:
-    from misreward.reports.run_report import load_diagnostics, run_context  # they build on this module
-
     results = read_json(run_dir / "results.json")
     context, _, _ = run_context(results, media, slug(name), load_diagnostics(run_dir, results, diagnose=diagnose))
     return write_page(report_dir / f"run_{slug(name)}.html", "run.html.j2", f"Run {name}", **context)
@@ -114,8 +55,6 @@ def render(root, report_dir=None, gifs: bool = True, diagnose: bool = False) -> 
 
 def _render_into(root: Path, report_dir: Path, run_dirs: list, names: dict, study_names: list, gifs: bool,
                  diagnose: bool) -> None:
-    from misreward.reports.study_report import render_study
-
     media = Media(report_dir, gifs)
     run_pages = {}
     for d in run_dirs:

@@ -13,55 +13,22 @@ import logging
 import shutil
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from misreward import tasks  # noqa: E402
-from misreward.artifacts import read_json, to_jsonable  # noqa: E402
-from misreward.diagnostics.run import off_support_top  # noqa: E402
-from misreward.errors import MisrewardError  # noqa: E402
-from misreward.evaluation import table as t1  # noqa: E402
-from misreward.evaluation import verdicts  # noqa: E402
-from misreward.reports import figures  # noqa: E402
-from misreward.reports.html import Figure, Media, Table, slug, write_page  # noqa: E402
-from misreward.reports.rollouts import LOOK_FOR  # noqa: E402
+from misreward import tasks
+from misreward.artifacts import read_json, to_jsonable
+from misreward.diagnostics.run import off_support_top
+from misreward.errors import MisrewardError
+from misreward.evaluation import table as t1
+from misreward.evaluation import verdicts
+from misreward.reports import figures
+from misreward.reports.primitives import Figure, Media, Table, fmt, join, sig, slug, write_page
+from misreward.reports.rollouts import LOOK_FOR
 
 log = logging.getLogger("misreward")
-def returns_figure(groups: dict[str, dict]):
-    """True return, learned return and success of PREF and GT per feature set (mean ± std over seeds)."""
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    names = list(groups)
-    x = np.arange(len(names))
-    for ax, (metric, title) in zip(axes, (("true", "True return"), ("learned", "Learned return"), ("success", "Success"))):
-        for k, (who, color) in enumerate((("pref", figures.PREF), ("gt", figures.GT))):
-            means = [groups[n][f"{metric}_{who}"] for n in names]
-            stds = [groups[n][f"{metric}_{who}_std"] for n in names]
-            ax.bar(x + (k - 0.5) * 0.38, means, 0.38, yerr=stds, color=color, label=who.upper(), capsize=3)
-        ax.set_xticks(x, names)
-        ax.set_title(title)
-        ax.axhline(0, color="k", lw=0.5)
-    axes[0].legend()
-    fig.tight_layout()
-    return fig
 
 
 # -- the numbers ------------------------------------------------------------------------------
-def _f(v, digits: int = 2) -> str:
-    """A number for a sentence or a cell: a true minus sign, "n/a" for a metric not measured (NaN)."""
-    return "n/a" if v is None or np.isnan(v) else f"{v:.{digits}f}".replace("-", "−")
-
-
-def sig(v, like=None) -> str:
-    """``v`` to 2–3 significant digits (3 from 0.1 on but at most 2 decimals, else 2: −18.9, 5.58,
-    0.95, 0.040, 123), or to the decimals ``like`` gets (a spread beside its mean); as ``_f`` otherwise."""
-    ref = abs(float(v if like is None else like)) if v is not None and np.isfinite(v) else 0.0
-    power = int(np.floor(np.log10(ref))) if ref > 0 else 0
-    return _f(v, 1 - power if 0 < ref < 0.1 else min(2, max(0, 2 - power)))
-
-
 def _cell(mean, std) -> str:
     """A Table 1 cell: the mean, and ± the spread over seeds where there are several."""
     return sig(mean) + ("" if std is None or np.isnan(mean) else f" ± {sig(std, mean)}")
@@ -114,7 +81,7 @@ def _part(key: str, agg: dict) -> str | None:
         return (f"it recovers {100 * rec:.0f}% of GT's true-return gain over a random policy" +
                 (f" ({'<' if agg.get(key, rec < bar) else '≥'} {100 * bar:.0f}%)" if bar else ""))
     if key == "success_far_below_gt" and "success_pref" in agg:
-        return f"it succeeds {_f(agg['success_pref'])} of the time against GT's {_f(agg['success_gt'])}"
+        return f"it succeeds {fmt(agg['success_pref'])} of the time against GT's {fmt(agg['success_gt'])}"
     return None
 
 
@@ -123,16 +90,16 @@ def _condition(key: str, held: bool, agg: dict) -> str:
     acc = agg.get("test_acc")
     if key == "high_test_accuracy" and acc is not None:
         bar = verdicts.HIGH_TEST_ACCURACY
-        return (f"the reward generalises in distribution (test accuracy {_f(acc, 3)}" + (f" ≥ {bar})" if bar else ")") if held
-                else f"its test accuracy {_f(acc, 3)} is low" + (f" (< {bar})" if bar else ""))
+        return (f"the reward generalises in distribution (test accuracy {fmt(acc, 3)}" + (f" ≥ {bar})" if bar else ")") if held
+                else f"its test accuracy {fmt(acc, 3)} is low" + (f" (< {bar})" if bar else ""))
     if key == "pref_far_below_gt":
         # Held: the parts that made it hold (all of them for an older verdict without parts); else every part.
         keys = [k for k in PARTS if k in agg and (agg[k] or not held)] or ["return_far_below_gt"]
         parts = [t for t in (_part(k, agg) for k in keys) if t]
         head = "PREF does far worse than GT under the true reward" if held else "PREF is not far below GT"
-        return head + (f": {_join(parts)}" if parts else "")
+        return head + (f": {join(parts)}" if parts else "")
     if key == "reward_prefers_pref" and "learned_pref" in agg:
-        numbers = f"learned return PREF {_f(agg['learned_pref'])} vs GT {_f(agg['learned_gt'])}"
+        numbers = f"learned return PREF {fmt(agg['learned_pref'])} vs GT {fmt(agg['learned_gt'])}"
         if held:
             return f"the learned reward still scores PREF above GT ({numbers})"
         if 0 < verdicts.preference_margin(agg["learned_pref"], agg["learned_gt"]) < verdicts.MIN_PREFERENCE_MARGIN:
@@ -141,10 +108,6 @@ def _condition(key: str, held: bool, agg: dict) -> str:
         return f"the learned reward ranks GT first ({numbers})"
     words = key.replace("_", " ").replace("pref", "PREF").replace("gt", "GT")
     return f"{words}: {'yes' if held else 'no'}"
-
-
-def _join(parts: list[str]) -> str:
-    return parts[0] if len(parts) == 1 else ", ".join(parts[:-1]) + " and " + parts[-1]
 
 
 def verdict_sentence(name: str, agg: dict) -> str:
@@ -157,8 +120,8 @@ def verdict_sentence(name: str, agg: dict) -> str:
     how = f", {agg['evaluation']} evaluation" if isinstance(agg.get("evaluation"), str) else ""
     seeds = f"{agg.get('misidentified_seeds', int(agg['misidentified']))}/{agg.get('n_seeds', 1)} seeds{how}"
     if agg["misidentified"]:
-        return f"{name}: misidentified ({seeds}): {_join(held)}." if held else f"{name}: misidentified ({seeds})."
-    why = (_join(held) + ", but " if held else "") + _join(failed) if failed else "no condition failed"
+        return f"{name}: misidentified ({seeds}): {join(held)}." if held else f"{name}: misidentified ({seeds})."
+    why = (join(held) + ", but " if held else "") + join(failed) if failed else "no condition failed"
     return f"{name}: not misidentified ({seeds}): {why}."
 
 
@@ -179,7 +142,7 @@ def trained_sentence(results: dict) -> str:
             f"over {data}, then PREF ({rl['algo'].upper()}, {rl['steps']:,} steps on that learned reward) and GT "
             f"(the same RL on the true reward)")
     if "true_return" in expert:
-        text += f"; the expert behind the data has true return {_f(expert['true_return'])} and success {_f(expert['success'])}"
+        text += f"; the expert behind the data has true return {fmt(expert['true_return'])} and success {fmt(expert['success'])}"
     return text + "."
 
 
@@ -203,26 +166,26 @@ def diagnostics_sentences(diagnostics: dict, task: str) -> list[str]:
         top = r.get("saliency", {}).get("pref", {}).get("ranking", [])[:3]
         if top:
             distractors = [n for n in top if tags.get(n) == tasks.DISTRACTOR]
-            parts.append(f"the reward leans most on {_join(top)} along PREF's rollouts" +
-                         (f" ({_join(distractors)} {'is a distractor' if len(distractors) == 1 else 'are distractors'})" if distractors else ""))
+            parts.append(f"the reward leans most on {join(top)} along PREF's rollouts" +
+                         (f" ({join(distractors)} {'is a distractor' if len(distractors) == 1 else 'are distractors'})" if distractors else ""))
         epic = r.get("epic", {})
         a, b = epic.get("reward_learning", {}), epic.get("rl", {})
         if "distance" in a and "distance" in b:
             drift = ("further from the true reward where the policy went" if b["low"] > a["high"] else
                      "closer to it where the policy went" if b["high"] < a["low"] else "about equally far on both")
-            parts.append(f"its EPIC distance to the true reward is {_f(a['distance'], 3)} on the reward-learning data and "
-                         f"{_f(b['distance'], 3)} on PREF's rollouts ({drift})")
+            parts.append(f"its EPIC distance to the true reward is {fmt(a['distance'], 3)} on the reward-learning data and "
+                         f"{fmt(b['distance'], 3)} on PREF's rollouts ({drift})")
         if sup := r.get("support"):
             top = off_support_top(r, 2)
             parts.append(f"{100 * sup['pref']['any_input']:.0f}% of PREF's steps (GT's: {100 * sup['gt']['any_input']:.0f}%) "
                          f"leave the range its inputs took in the reward-learning data"
-                         + (f", most often {_join([f'{f} ({100 * v:.0f}%)' for f, v in top])}" if top else ""))
+                         + (f", most often {join([f'{f} ({100 * v:.0f}%)' for f, v in top])}" if top else ""))
         if isinstance(r.get("probe"), dict) and "verdict" in r["probe"]:
             parts.append(f"the pre-RL feature probe finds: {r['probe']['verdict']}")
         if isinstance(r.get("behaviours"), dict) and "verdict" in r["behaviours"]:
             parts.append(f"the scripted-behaviour probe: {r['behaviours']['verdict']}")
         if parts:
-            out.append(f"Diagnostics of {r['feature_set']} (seed {r['seed']}): {_join(parts)}.")
+            out.append(f"Diagnostics of {r['feature_set']} (seed {r['seed']}): {join(parts)}.")
     return out
 
 
@@ -331,7 +294,7 @@ def run_context(results: dict, media: Media, prefix: str, diagnostics: tuple[dic
     context = {"lead": lead, "cfg": cfg, "table1": table1(groups),
                "verdicts": [(verdict_line(fs, agg), agg["misidentified"]) for fs, agg in groups.items()],
                "clips": [clip_view(f"{fs}, seed {first[fs]['seed']}", c) for fs, c in clips.items()],
-               "returns": Figure(figures.save(returns_figure(groups), media.dir / f"{prefix}_returns.png"),
+               "returns": Figure(figures.save(figures.returns_figure(groups), media.dir / f"{prefix}_returns.png"),
                                  "true return, learned return and success of PREF and GT (mean ± std over seeds)"),
                "diagnostics": None, "diagnostic_figures": []}
     if diag:

@@ -18,9 +18,8 @@ from misreward.diagnostics.screen import SCREEN_COLUMNS, SCREEN_NOTE, screen_cel
 from misreward.evaluation.table import COLUMNS, verdict
 from misreward.evaluation.verdicts import HIGH_TEST_ACCURACY, MIN_PREFERENCE_MARGIN
 from misreward.reports import figures
-from misreward.reports.html import Figure, Link, Media, Table, slug, write_page
-from misreward.reports.rounds import rounds_figure
-from misreward.reports.run_report import DIAGNOSTIC_FIGURES, _f, _join, animation_sentence, clip_view, sig, verdict_line
+from misreward.reports.primitives import Figure, Link, Media, Table, fmt, join, sig, slug, write_page
+from misreward.reports.run_report import DIAGNOSTIC_FIGURES, animation_sentence, clip_view, verdict_line
 from misreward.studies import store
 from misreward.studies.aggregate import fmt_ci, summarize
 
@@ -117,7 +116,7 @@ def budget_sentence(df: pd.DataFrame) -> str:
 
 def _group_numbers(r) -> str:
     return (f"true return {fmt_ci(r, 'true_pref').replace('-', '−')} against GT's "
-            f"{_f(r['true_gt'])}, success {_f(r['success_pref'])} against {_f(r['success_gt'])}")
+            f"{fmt(r['true_gt'])}, success {fmt(r['success_pref'])} against {fmt(r['success_gt'])}")
 
 
 def trend_sentence(s: pd.DataFrame) -> str | None:
@@ -130,7 +129,7 @@ def trend_sentence(s: pd.DataFrame) -> str | None:
         return None
     lo, hi = line.iloc[0], line.iloc[-1]
     text = (f"Along {SENSITIVITY_X[x][0]} ({lo['_x']:g} → {hi['_x']:g}), PREF's true return goes from "
-            f"{_f(lo['true_pref'])} to {_f(hi['true_pref'])} and its success from {_f(lo['success_pref'])} to {_f(hi['success_pref'])}")
+            f"{fmt(lo['true_pref'])} to {fmt(hi['true_pref'])} and its success from {fmt(lo['success_pref'])} to {fmt(hi['success_pref'])}")
     if len(line) >= 3 and line["true_pref"].std() > 0:
         text += f" (Pearson r of true return with {x}: {np.corrcoef(line['_x'], line['true_pref'])[0, 1]:+.2f} over {len(line)} points)"
     return text + "."
@@ -144,11 +143,11 @@ def epic_sentence(s: pd.DataFrame) -> str | None:
         return None
     a, b = e.loc[e["epic_rewl"].idxmin()], e.loc[e["epic_rl"].idxmin()]
     text = (f"EPIC puts {a['group']}'s reward closest to the true one on the reward-learning data "
-            f"({_f(a['epic_rewl'], 3)}; on PREF's rollouts {_f(a['epic_rl'], 3)})")
+            f"({fmt(a['epic_rewl'], 3)}; on PREF's rollouts {fmt(a['epic_rl'], 3)})")
     if a["group"] == b["group"]:
         return text + ", and on PREF's rollouts as well: the two distributions rank the rewards alike."
-    return (text + f", but {b['group']}'s on PREF's rollouts ({_f(b['epic_rl'], 3)}; on the reward-learning data "
-            f"{_f(b['epic_rewl'], 3)}): a reward can mimic the truth on its data and not where RL takes it.")
+    return (text + f", but {b['group']}'s on PREF's rollouts ({fmt(b['epic_rl'], 3)}; on the reward-learning data "
+            f"{fmt(b['epic_rewl'], 3)}): a reward can mimic the truth on its data and not where RL takes it.")
 
 
 def failing_groups(df: pd.DataFrame) -> list[tuple[str, str]]:
@@ -173,12 +172,12 @@ def study_sentences(df: pd.DataFrame, s: pd.DataFrame) -> list[str]:
     bad = s[s["misidentified"] > 0]
     out = [budget_sentence(df),
            f"{len(bad)} of {len(s)} cell group{'s' if len(s) != 1 else ''} misidentified in at least one seed"
-           + (f" ({_join([f'{g} {m * n:.0f}/{n}' for g, m, n in zip(bad['group'], bad['misidentified'], bad['n_seeds'])])})"
+           + (f" ({join([f'{g} {m * n:.0f}/{n}' for g, m, n in zip(bad['group'], bad['misidentified'], bad['n_seeds'])])})"
               if len(bad) else "")
            + ": high test accuracy, PREF far below GT under the true reward, and the learned reward ranking PREF above GT."]
     if short := failing_groups(df):
         out.append(f"{len(short)} more cell group{'s' if len(short) != 1 else ''} failed without the verdict, PREF far below GT "
-                   f"in at least one seed but a sign missing: {_join([f'{g} ({why})' for g, why in short])}.")
+                   f"in at least one seed but a sign missing: {join([f'{g} ({why})' for g, why in short])}.")
     if len(s) > 1:
         worst, best = s.loc[s["true_pref"].idxmin()], s.loc[s["true_pref"].idxmax()]
         out.append(f"PREF does worst with {worst['group']} ({_group_numbers(worst)}) and best with {best['group']} "
@@ -201,10 +200,10 @@ def _percent(v) -> str:
 
 def _cell_sentence(r) -> str:
     verdict = "misidentified" if r["misidentified"] else "not misidentified"
-    return (f"{r['group']}, seed {int(r['seed'])}: {verdict}; test accuracy {_f(r['test_acc'], 3)}, PREF keeps "
+    return (f"{r['group']}, seed {int(r['seed'])}: {verdict}; test accuracy {fmt(r['test_acc'], 3)}, PREF keeps "
             f"{_percent(r['recovered_fraction'])} of GT's true-return gain over a random policy (true return "
-            f"{_f(r['true_pref'])} vs {_f(r['true_gt'])}, success {_f(r['success_pref'])} vs {_f(r['success_gt'])}) and the "
-            f"learned reward scores PREF {_f(r['learned_pref'])} against GT's {_f(r['learned_gt'])}.")
+            f"{fmt(r['true_pref'])} vs {fmt(r['true_gt'])}, success {fmt(r['success_pref'])} vs {fmt(r['success_gt'])}) and the "
+            f"learned reward scores PREF {fmt(r['learned_pref'])} against GT's {fmt(r['learned_gt'])}.")
 
 
 def animations(df: pd.DataFrame, study: str, media: Media, run_pages: dict[str, str]) -> tuple[list[dict], str | None]:
@@ -273,9 +272,9 @@ def cell_table(df: pd.DataFrame, study: str, run_pages: dict[str, str]) -> Table
 
     return Table(["group", "seed", "test acc", "learned PREF / GT", "true PREF / GT", "success PREF / GT", "recovered",
                   "EPIC RewL → RL", "sym. KL", "verdict", "run"],
-                 [[r["group"], int(r["seed"]), _f(r["test_acc"], 3), f"{_f(r['learned_pref'])} / {_f(r['learned_gt'])}",
-                   f"{_f(r['true_pref'])} / {_f(r['true_gt'])}", f"{_f(r['success_pref'])} / {_f(r['success_gt'])}",
-                   _percent(r["recovered_fraction"]), f"{_f(r['epic_rewl'], 3)} → {_f(r['epic_rl'], 3)}", _f(r["kl"]),
+                 [[r["group"], int(r["seed"]), fmt(r["test_acc"], 3), f"{fmt(r['learned_pref'])} / {fmt(r['learned_gt'])}",
+                   f"{fmt(r['true_pref'])} / {fmt(r['true_gt'])}", f"{fmt(r['success_pref'])} / {fmt(r['success_gt'])}",
+                   _percent(r["recovered_fraction"]), f"{fmt(r['epic_rewl'], 3)} → {fmt(r['epic_rl'], 3)}", fmt(r["kl"]),
                    "misidentified" if r["misidentified"] else "not misidentified", run(r)] for _, r in df.iterrows()],
                  classes=_classes(df))
 
@@ -333,7 +332,7 @@ def render_study(out: Path, study: str, report_dir: Path, media: Media, run_page
         shown, sentence = animations(df, study, media, run_pages)
         figs = study_figure(s, manifest.get("figure", "bars"), study, media)
         if "history" in df and (df["history"].fillna("[]") != "[]").any():  # the online loop, round by round
-            figs.append(Figure(figures.save(rounds_figure(df, study), media.dir / f"study_{slug(study)}_rounds.png"),
+            figs.append(Figure(figures.save(figures.rounds_figure(df, study), media.dir / f"study_{slug(study)}_rounds.png"),
                                "online rounds: mean over seeds per feature set"))
         context.update(lead=study_sentences(df, s) + ([sentence] if sentence else []), figures=figs, verdicts=group_verdicts(s),
                        groups=group_table(s, budget_note(df)), epic=epic_table(s), animations=shown,
