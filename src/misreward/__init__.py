@@ -1,8 +1,9 @@
 """misreward: reward misidentification in preference-based reward learning.
 
 The package reads like the pipeline: ``tasks`` -> ``data`` -> ``teachers`` -> ``reward`` ->
-``policy`` -> ``evaluation`` -> ``diagnostics`` -> ``studies`` -> ``reports``, with ``pipeline``
-running the cached stages end to end::
+``policy`` -> ``evaluation`` -> ``diagnostics`` -> ``pipeline`` (the cached stages end to end) ->
+``studies`` -> ``reports``, with the commands (``cli``) on top; each imports only from those
+before it (docs/architecture.md, "Layers")::
 
     from misreward import pipeline, tasks
     results = pipeline.run(pipeline.preset("quick", task="reacher"), "misreward_runs", "my-run")
