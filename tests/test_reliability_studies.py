@@ -56,7 +56,7 @@ def test_summary_and_report_read_only_the_current_budget_and_mark_stale_failures
     assert fail["stale"] is True
     html = (Path(render(out, gifs=False)).parent / "study_budget.html").read_text()
     assert "1 rows of other cells" in html and "stale" in html and "failed</span>" not in html
-    assert "-3.00" in html and "-6.00" not in html
+    assert "−3.00" in html and "−6.00" not in html  # the report prints a typographic minus
 
 
 
