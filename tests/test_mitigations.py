@@ -168,6 +168,8 @@ def test_the_study_prices_its_cells_with_plan(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "study mitigations: 36 cells" in out and "58 RL policies" in out and "39 reward models" in out
     assert len(build_cells(STUDIES["mitigations"], task="feeding")) == 36
+    # a preset the caller names replaces the study's own (demo-population, SAC 80k)
+    assert {c.cfg.rl.steps for c in build_cells(STUDIES["mitigations"], "paper") if c.block != "online"} == {1_000_000}
 
 
 def test_remedies_stay_out_of_configs_that_do_not_use_them():

@@ -72,8 +72,9 @@ def add_commands(sub) -> None:
     p.add_argument("name", help="a study name, 'list', or a JSON study file")
     p.add_argument("--task", help="the task (default: the study's; table1: reacher, feeding and itch_scratching)")
     p.add_argument("--seeds", type=int, help="number of seeds (0..K-1; default: the preset's)")
-    p.add_argument("--preset", default="quick", choices=pipeline.preset_names(),
-                   help="the settings every cell starts from before the study's factors (default quick)")
+    p.add_argument("--preset", choices=pipeline.preset_names(),
+                   help="the settings every cell starts from before the study's factors (default: the study's own "
+                        "preset, else quick)")
     p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages cached in OUT/stages, rows in OUT/results)")
     p.add_argument("--address", help="Ray cluster address to join (default: start a local one)")
     p.add_argument("--cpus-per-cell", type=float, default=1, help="CPUs Ray reserves per cell")

@@ -99,7 +99,7 @@ class Study:
     task: str | None = "reacher"  # the default task (None: the blocks name the tasks)
     figure: str = "bars"  # bars | sensitivity | noise | capacity | table1
     base: dict = field(default_factory=dict)  # PipelineConfig overrides on top of the preset
-    preset: str | None = None  # the preset its cells start from, in place of the caller's (a JSON study's "preset")
+    preset: str | None = None  # the preset its cells start from unless the caller names one (a JSON study's "preset")
     seeds: int | None = None  # its number of seeds unless the caller gives one (a JSON study's "seeds")
 
 
@@ -257,7 +257,7 @@ def apply_base(cfg: PipelineConfig, base: dict) -> PipelineConfig:
     return apply(cfg, base)
 
 
-def build_cells(study: Study, preset: str = "quick", task: str | None = None, seeds: int | None = None,
+def build_cells(study: Study, preset: str | None = None, task: str | None = None, seeds: int | None = None,
                 base: PipelineConfig | None = None, overrides: dict[str, list] | None = None,
                 settings: dict | None = None) -> list[Cell]:
     """Every cell of a study. ``task`` replaces the study's task (and a ``task`` factor);
@@ -273,7 +273,7 @@ def build_cells(study: Study, preset: str = "quick", task: str | None = None, se
     uncrossed = set(overrides) - {k for b in study.blocks for k in b.factors} - {"feature_set"}
     check(not uncrossed, f"study {study.name} does not cross {', '.join(sorted(uncrossed))}: --factor only replaces "
           "the values of factors the study crosses; set other values in a JSON study's 'base'")
-    preset = study.preset or preset
+    preset = preset or study.preset or "quick"  # a preset the caller names wins over the study's own
 
     def config_for(task_name: str | None) -> PipelineConfig:  # the preset with the task's own RL
         cfg = pipeline.preset(preset, task=task_name) if base is None else replace(base, task=task_name or base.task)

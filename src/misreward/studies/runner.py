@@ -407,7 +407,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None):
 
 
 # -- the study ---------------------------------------------------------------------------------
-def run_study(study: Study | str, out, preset: str = "quick", task: str | None = None, seeds: int | None = None,
+def run_study(study: Study | str, out, preset: str | None = None, task: str | None = None, seeds: int | None = None,
               base: PipelineConfig | None = None, overrides: dict | None = None, workers: int | None = None,
               address: str | None = None, cpus_per_cell: float = 1, diagnostics: dict | None | bool = True,
               settings: dict | None = None, screen: bool = False, stream=sys.stderr) -> StudyResult:
