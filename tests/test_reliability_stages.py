@@ -2,18 +2,22 @@
 atomic model directories, file modes, and one-line errors for damaged or degenerate inputs."""
 
 import json
+import multiprocessing
 import os
 import signal
+import socket
 import stat
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from misreward import artifacts, pipeline, tasks
+from misreward.artifacts import is_done, run_stage, stage_dir
 from misreward.cli import main
 from misreward.data.trajectories import Trajectories
 from misreward.errors import MisrewardError
@@ -294,3 +298,33 @@ def test_a_damaged_trajectory_file_in_a_stage_is_moved_aside_with_advice_that_wo
     with pytest.raises(MisrewardError, match="cannot read trajectories from"):
         (tmp_path / "loose.npz").write_bytes(b"junk")
         Trajectories.load(tmp_path / "loose.npz")
+
+
+def _build_slowly(root: str, log: str) -> str:
+    """A stage whose build takes a while and records each time it runs (for two processes at once)."""
+    def build(out: Path) -> None:
+        with open(log, "a") as f:
+            f.write("built\n")
+        time.sleep(2)
+        (out / "x.txt").write_text("x")
+
+    return str(run_stage(Path(root), "things", {"n": 1}, build))
+
+
+def test_a_second_run_waits_for_the_first_ones_stage_instead_of_building_it(tmp_path):
+    log = tmp_path / "builds.log"
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        dirs = pool.starmap(_build_slowly, [(str(tmp_path), str(log))] * 2)
+    assert dirs[0] == dirs[1] and log.read_text() == "built\n"  # one build, both runs get it
+    assert not list(tmp_path.rglob(".*.claim"))  # released
+
+
+def test_a_claim_left_by_a_killed_process_is_taken_over(tmp_path):
+    final = stage_dir(tmp_path, "things", {"n": 1})
+    final.parent.mkdir(parents=True)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (final.parent / f".{final.name}.claim").write_text(f"{socket.gethostname()} {dead.pid}\n")
+    start = time.monotonic()
+    assert run_stage(tmp_path, "things", {"n": 1}, lambda out: (out / "x.txt").write_text("x")) == final
+    assert time.monotonic() - start < 5 and is_done(final)

@@ -280,6 +280,13 @@ def run_stage(root: Path, stage: str, config: Any, build: Callable[[Path], None]
         log.warning("stage %s/%s failed verification (%s); moved aside to %s, rebuilding it", stage, final.name,
                     problem, aside.name if aside else "a .bad- sibling")
     final.parent.mkdir(parents=True, exist_ok=True)
+    with claimed(final, stage):
+        if not is_done(final):
+            return _build_stage(final, stage, config, build)
+    return run_stage(root, stage, config, build)  # the process we waited for built it: checked as any reuse
+
+
+def _build_stage(final: Path, stage: str, config: Any, build: Callable[[Path], None]) -> Path:
     remove_dead_builds(final)
     tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.tmp-"))
     try:
@@ -336,6 +343,48 @@ def _pid_alive(pid: int) -> bool:
     except PermissionError:  # alive, someone else's
         return True
     return True
+
+
+CLAIM_POLL_SECONDS = 1.0
+
+
+@contextmanager
+def claimed(final: Path, stage: str) -> Iterator[None]:
+    """Hold the claim to build ``final`` (``.HASH.claim``: "host pid"), so that a second run into
+    the same results root on this host waits for the first's stage instead of building it again.
+    A claim whose pid no longer runs on this host is taken over; one from another host (a shared
+    disk under Ray) is not waited on, as before: both build, and the first to finish is kept."""
+    claim, host, said = final.parent / f".{final.name}.claim", socket.gethostname(), False
+    while True:
+        try:
+            fd = os.open(claim, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                owner_host, pid = claim.read_text().split()
+                alive = owner_host != host or _pid_alive(int(pid))
+            except (OSError, ValueError):  # being written, or just released
+                alive, owner_host = True, host
+            if owner_host != host:
+                yield
+                return
+            if not alive:
+                claim.unlink(missing_ok=True)
+                continue
+            if is_done(final):
+                yield
+                return
+            if not said:
+                log.info("waiting for process %s, which is building stage %s/%s", pid, stage, final.name)
+                said = True
+            time.sleep(CLAIM_POLL_SECONDS)
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{host} {os.getpid()}\n")
+        break
+    try:
+        yield
+    finally:
+        claim.unlink(missing_ok=True)
 
 
 def remove_dead_builds(final: Path) -> list[Path]:
