@@ -328,3 +328,9 @@ def test_a_claim_left_by_a_killed_process_is_taken_over(tmp_path):
     start = time.monotonic()
     assert run_stage(tmp_path, "things", {"n": 1}, lambda out: (out / "x.txt").write_text("x")) == final
     assert time.monotonic() - start < 5 and is_done(final)
+
+
+def test_verify_holds_for_its_own_command_only(tmp_path, monkeypatch):
+    monkeypatch.delenv(artifacts.VERIFY_ENV, raising=False)
+    assert main(["run", "--plan", "--preset", "quick", "--out", str(tmp_path), "--verify"]) == 0
+    assert artifacts.VERIFY_ENV not in os.environ  # a later in-process command does not verify by accident

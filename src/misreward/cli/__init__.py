@@ -12,6 +12,7 @@ import importlib
 import logging
 import os
 import sys
+from contextlib import contextmanager
 
 from misreward.artifacts import VERIFY_ENV
 from misreward.errors import MisrewardError
@@ -54,8 +55,27 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     configure_logging(logging.DEBUG if args.verbose else logging.INFO)
-    if getattr(args, "verify", False):  # through the environment, so Ray workers check reused stages too
+    with _verifying(getattr(args, "verify", False)):
+        return _run(args)
+
+
+@contextmanager
+def _verifying(verify: bool):
+    """``--verify`` through the environment, so Ray workers check reused stages too; only for this
+    command (a later in-process ``main`` call, as in the tests, does not inherit it)."""
+    previous = os.environ.get(VERIFY_ENV)
+    if verify:
         os.environ[VERIFY_ENV] = "1"
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop(VERIFY_ENV, None)
+        else:
+            os.environ[VERIFY_ENV] = previous
+
+
+def _run(args) -> int:
     try:
         with interrupts_kept():
             result = args.func(args)
