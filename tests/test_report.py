@@ -154,7 +154,7 @@ def test_study_page_reads_at_a_glance(report):
     assert at == sorted(at) and len(lines) == len(s) == 3  # bars: full; sensitivity: k = 0, 8
     for (text, bad), (_, r) in zip(lines, s.iterrows()):
         assert bad == (r["misidentified"] > 0) and text.startswith(f"{r['group']}: {'misidentified' if bad else 'not misidentified'} (")
-        assert f"test accuracy {r['test_acc']:.2f}" in text
+        assert f"test accuracy {r['test_acc']:.3f}" in text
     # Table 1 per cell group to 2-3 significant digits
     table = re.search(r"<h2>Table 1 per cell group</h2>.*?</table>", page, re.S).group(0)
     numbers = [t for c in re.findall(r"<td>([^<]*)</td>", table) for t in re.findall(r"−?\d+\.\d+", c)]

@@ -49,7 +49,7 @@ def test_report_reads_at_a_glance(run):
     assert at == sorted(at) and text.index('<div class="verdicts">') < at[0]
     for (name, agg), line in zip(results["groups"].items(), lines):
         assert line.startswith(f"{name}: {'misidentified' if agg['misidentified'] else 'not misidentified'} (")
-        assert f"test accuracy {agg['test_acc']:.2f}" in line and f"{100 * agg['recovered_fraction']:.0f}% of GT's" in line
+        assert f"test accuracy {agg['test_acc']:.3f}" in line and f"{100 * agg['recovered_fraction']:.0f}% of GT's" in line
     md = (run_dir / "report.md").read_text()
     assert md.index(lines[0]) < md.index("| Features |") < md.index("pref_vs_gt_full.png") < md.index("Trained on reacher")
     # Table 1 to 2-3 significant digits (one seed: no spreads)
@@ -57,6 +57,7 @@ def test_report_reads_at_a_glance(run):
     cells = re.findall(r"<td>([−\d.]+)</td>", table)
     assert len(cells) >= 2 * 8 and all(_sig_digits(c) in (2, 3) or float(c.replace("−", "-")) == 0 for c in cells), cells
     assert {f"{results['groups']['full'][k]:.3g}".replace("-", "−") for k in ("true_gt", "true_pref")} & set(cells)
+    assert f"<td>{results['groups']['full']['test_acc']:.3f}</td>" in table  # accuracies keep the paper's three decimals
 
 
 def test_report_ends_with_sentences_from_the_numbers(run):

@@ -47,7 +47,7 @@ def table_cells(groups: dict[str, dict], digits: int = 3, cell=None) -> tuple[li
     for name, agg in groups.items():
         cells = [name]
         for key, _ in columns:
-            cells.append(cell(agg[key], agg[key + "_std"] if agg["n_seeds"] > 1 else None))
+            cells.append(cell(agg[key], agg[key + "_std"] if agg["n_seeds"] > 1 else None, key))
         v = "misidentified" if agg["misidentified"] else "not misidentified"
         rows.append([*cells, f"{v} ({agg['misidentified_seeds']}/{agg['n_seeds']} seeds)"])
     return header, rows

@@ -29,8 +29,11 @@ log = logging.getLogger("misreward")
 
 
 # -- the numbers ------------------------------------------------------------------------------
-def _cell(mean, std) -> str:
-    """A Table 1 cell: the mean, and ± the spread over seeds where there are several."""
+def _cell(mean, std, key: str = "") -> str:
+    """A Table 1 cell: the mean, and ± the spread over seeds where there are several. Accuracies
+    keep three decimals, as the paper gives them (0.945 and 0.949 are different rewards)."""
+    if key.endswith("_acc"):
+        return fmt(mean, 3) + ("" if std is None or np.isnan(mean) else f" ± {fmt(std, 3)}")
     return sig(mean) + ("" if std is None or np.isnan(mean) else f" ± {sig(std, mean)}")
 
 
@@ -49,7 +52,7 @@ def verdict_line(name: str, agg: dict, misidentified: bool | None = None) -> str
     parts = []
     if (acc := agg.get("test_acc")) is not None:
         high = agg.get("high_test_accuracy", acc >= verdicts.HIGH_TEST_ACCURACY)
-        parts.append(f"test accuracy {sig(acc)} {'≥' if high else '<'} {verdicts.HIGH_TEST_ACCURACY:g}")
+        parts.append(f"test accuracy {fmt(acc, 3)} {'≥' if high else '<'} {verdicts.HIGH_TEST_ACCURACY:g}")
     far = []
     if (rec := agg.get("recovered_fraction")) is not None and np.isfinite(rec):
         bar = verdicts.MAX_RECOVERED_FRACTION
