@@ -170,3 +170,25 @@ def test_a_file_that_fails_to_load_moves_its_stage_aside_with_one_line(copy, tmp
     line = one_line_error(capsys)
     assert "damaged" in line and "moved it aside" in line and "rerun" in line and not stage.exists()
     assert main([*RUN, "--out", str(copy)]) == 0 and stage.is_dir()  # the advice works
+
+
+# -- outputs whole and readable from anywhere -----------------------------------------------------
+def test_diagnose_and_report_work_from_another_directory_and_replace_their_output_whole(copy, tmp_path, monkeypatch,
+                                                                                        capsys):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # results.json names its stages by absolute path
+    run = copy / "runs" / "t"
+    assert main(["diagnose", str(run), "--out", str(tmp_path / "diag")]) == 0
+    assert (tmp_path / "diag" / "diagnostics.json").is_file()
+    report = tmp_path / "report"
+    assert main(["report", str(copy), "--out", str(report), "--no-gifs"]) == 0
+    first = (report / "index.html").stat().st_mtime_ns
+    assert main(["report", str(copy), "--out", str(report), "--no-gifs"]) == 0  # a previous report: replaced whole
+    assert (report / "index.html").stat().st_mtime_ns >= first and not list(tmp_path.glob(".report.*"))
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep me")
+    capsys.readouterr()
+    assert main(["report", str(copy), "--out", str(foreign), "--no-gifs"]) == 2  # never replaces another directory
+    assert "holds something other than" in one_line_error(capsys) and (foreign / "notes.txt").read_text() == "keep me"

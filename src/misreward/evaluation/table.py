@@ -38,9 +38,10 @@ def aggregate(rows: list[dict]) -> dict:
 def table_cells(groups: dict[str, dict], digits: int = 3, cell=None) -> tuple[list[str], list[list[str]]]:
     """Table 1 as a header and one row of cells per group (e.g. feature set): values as mean ± std,
     the sampled-action columns where the groups have them, the verdict (of the deterministic
-    columns) last. ``cell(mean, std)`` writes a value (std None for one seed; default ``digits``
-    decimals). ``format_table`` writes it as Markdown; the reports with significant digits."""
-    cell = cell or (lambda m, s: f"{m:.{digits}f}" + ("" if s is None else f" ± {s:.{digits}f}"))
+    columns) last. ``cell(mean, std, key)`` writes column ``key``'s value (std None for one seed;
+    default ``digits`` decimals). ``format_table`` writes it as Markdown; the reports with
+    significant digits."""
+    cell = cell or (lambda m, s, key: f"{m:.{digits}f}" + ("" if s is None else f" ± {s:.{digits}f}"))
     columns = COLUMNS + [c for c in STOCHASTIC_COLUMNS if all(c[0] in agg for agg in groups.values())]
     header = ["Features", *(t for _, t in columns), f"Verdict ({VERDICT_EVALUATION})"]
     rows = []
