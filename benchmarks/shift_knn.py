@@ -28,19 +28,13 @@ from common import machine
 from misreward import tasks
 from misreward.artifacts import read_json
 from misreward.diagnostics.kl import symmetric_kl
-from misreward.diagnostics.run import guarded, knn_shift, load_trajectories, shift_samples
+from misreward.diagnostics.run import guarded, knn_shift, stored_shift_samples
 from misreward.errors import MisrewardError, check
 from misreward.evaluation.verdicts import SATURATED_ACCURACY
 from misreward.threads import torch_threads
 
 COLUMNS = ["task", "run", "feature_set", "seed", "kl", "kl_accuracy", "saturated", "kl_knn", "kl_knn_std", "kl_knn_low",
            "kl_knn_high", "kl_knn_pq", "kl_knn_qp", "knn_steps", "knn_dims", "discriminator_from", "seconds"]
-
-
-def stage_dir(root: Path, recorded: str) -> Path:
-    """A stage directory results.json names, or the same stage under ``root`` when the root has moved."""
-    path = Path(recorded)
-    return path if path.exists() else root / "stages" / path.parent.name / path.name
 
 
 def recorded_kl(run_dir: Path) -> dict:
@@ -60,14 +54,11 @@ def shift_rows(root: Path, trajectories: int = 50, seed: int = 0, discriminator:
         run_dir, task = path.parent, results["config"]["task"]
         spec, known = tasks.get(task), recorded_kl(run_dir)
         for row in results["rows"]:
-            st = row.get("stages", {})
-            if "dataset" not in st or "pref_eval" not in st:
-                continue
             t = time.perf_counter()
-            train = load_trajectories(stage_dir(root, st["dataset"]) / "train.npz", "reward-learning data")
-            pref = load_trajectories(stage_dir(root, st["pref_eval"]) / "rollouts.npz", "PREF rollouts")
-            check(train.features.shape[-1] == spec.dim, f"{path}: the dataset has {train.features.shape[-1]} features but task {task} has {spec.dim}")
-            p, q = shift_samples(train, pref, trajectories, seed)
+            samples = stored_shift_samples(root, spec, row, trajectories, seed)
+            if samples is None:
+                continue
+            p, q = samples
             kl, source = known.get((row["feature_set"], row["seed"]), {}), "diagnose"
             if "symmetric" not in kl and discriminator:
                 with torch_threads(1):

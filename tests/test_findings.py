@@ -7,6 +7,7 @@ import shutil
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -134,6 +135,47 @@ def test_a_study_page_table_is_generated_from_its_export(copy):
     assert lines[2].startswith("| 0 | 3 | 0.960 | 2 / 1 | -6.00 [-7.00, -5.00] | -4.00 | 0.50 / 0.90 | 0 of 3 |")
     assert lines[3].endswith("| 3 of 3 |") and lines[4] == "<!-- /cells -->"
     assert findings.write(copy) == []  # regenerated: nothing changes
+    # a column to show beside the verdict's: the seeds' mean with its interval, one decimal
+    pd.DataFrame([{**r, "kl_knn": 10.0 * r["distractors_kept"] + r["seed"]} for r in rows]).to_csv(copy / findings.DATA / "curve.csv", index=False)
+    page.write_text(page.read_text().replace("cells curve by=distractors_kept -->", "cells curve by=distractors_kept show=kl_knn -->"))
+    findings.write(copy)
+    lines = page.read_text().split("show=kl_knn -->\n")[1].splitlines()
+    assert lines[0].endswith("| misidentified | kl_knn [95 %] |") and lines[1].count("---") == 9
+    assert lines[2].endswith("| 0 of 3 | 1.0 [0.0, 2.0] |") and lines[3].endswith("| 3 of 3 | 11.0 [10.0, 12.0] |")
     page.write_text(page.read_text().replace("cells curve", "cells nothing"))
     with pytest.raises(MisrewardError, match="no export data/nothing.csv"):
         findings.write(copy)
+
+
+def test_an_export_fills_the_knn_kl_of_cells_diagnosed_before_it_existed(copy):
+    # two cells of a Reacher study, stored as a run leaves them: rows naming their stages. c0 was
+    # diagnosed before the kNN KL existed, c1 after; PREF's states in c0 sit 3 std off the data's.
+    from misreward import tasks
+    from misreward.data.trajectories import Trajectories
+    from misreward.diagnostics.run import knn_shift, shift_samples
+
+    spec, rng, out = tasks.get("reacher"), np.random.default_rng(0), copy / "runs"
+    data = Trajectories(rng.normal(size=(60, 20, spec.dim)), np.zeros((60, 20)), spec.columns)
+    pref = Trajectories(rng.normal(3.0, 1.0, size=(60, 20, spec.dim)), np.zeros((60, 20)), spec.columns)
+    for kind, name, traj in (("datasets", "d", data), ("rollouts", "p", pref)):
+        (out / "stages" / kind / name).mkdir(parents=True)
+        traj.save(out / "stages" / kind / name / ("train.npz" if kind == "datasets" else "rollouts.npz"))
+    store = out / "results" / "noise"
+    store.mkdir(parents=True)
+    base = {"study": "noise", "seed": 0, "task": "reacher", "feature_set": "full", "test_acc": 0.95, "learned_pref": 1.0,
+            "learned_gt": 0.0, "true_pref": -9.0, "true_gt": -4.0, "random_return": -43.0, "success_pref": 0.1, "success_gt": 0.9}
+    pd.DataFrame([{**base, "cell": "c0", "kl_knn": np.nan, "kl_knn_std": np.nan},
+                  {**base, "cell": "c1", "kl_knn": 1.5, "kl_knn_std": 0.1}]).to_parquet(store / "c.parquet", index=False)
+    stages = {"dataset": "/elsewhere/stages/datasets/d", "pref_eval": "/elsewhere/stages/rollouts/p"}  # a moved root
+    (out / "runs" / "noise" / "c0").mkdir(parents=True)
+    (out / "runs" / "noise" / "c0" / "results.json").write_text(json.dumps(
+        {"config": {"task": "reacher"}, "rows": [{"feature_set": "full", "seed": 0, "stages": stages}]}))
+
+    exported = pd.read_csv(findings.export_study(out, "noise", copy / findings.DATA, fill_knn=True)).set_index("cell")
+    expected = knn_shift(*shift_samples(data, pref))
+    assert exported.loc["c0", "kl_knn"] == pytest.approx(expected["symmetric"], rel=1e-5) and expected["symmetric"] > 5
+    assert exported.loc["c1", "kl_knn"] == 1.5  # measured by diagnose: kept
+    assert np.isnan(pd.read_csv(findings.export_study(out, "noise", copy / findings.DATA)).loc[0, "kl_knn"])
+    (out / "runs" / "noise" / "c0" / "results.json").unlink()
+    with pytest.raises(MisrewardError, match="--fill-knn: no stored run .* for cell c0"):
+        findings.export_study(out, "noise", copy / findings.DATA, fill_knn=True)

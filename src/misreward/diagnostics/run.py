@@ -93,6 +93,25 @@ def knn_shift(p: Trajectories, q: Trajectories, seed: int = 0) -> dict:
     return knn_kl(p.features, q.features, p.lengths, q.lengths, seed=seed).to_dict()
 
 
+def stored_stage(root: Path, recorded: str) -> Path:
+    """A stage directory a results.json names, or the same stage under ``root`` when the root has moved."""
+    path = Path(recorded)
+    return path if path.exists() else Path(root) / "stages" / path.parent.name / path.name
+
+
+def stored_shift_samples(root: Path, spec, row: dict, trajectories: int = 50, seed: int = 0):
+    """The (reward-learning, PREF) samples ``diagnose`` read for one results.json row, from the
+    stages stored under ``root``; None for a row without both stages."""
+    st = row.get("stages", {})
+    if "dataset" not in st or "pref_eval" not in st:
+        return None
+    train = load_trajectories(stored_stage(root, st["dataset"]) / "train.npz", "reward-learning data")
+    pref = load_trajectories(stored_stage(root, st["pref_eval"]) / "rollouts.npz", "PREF rollouts")
+    check(train.features.shape[-1] == spec.dim,
+          f"the dataset has {train.features.shape[-1]} features but task {spec.name} has {spec.dim}")
+    return shift_samples(train, pref, trajectories, seed)
+
+
 def guarded(fn, what: str):
     """Run one diagnostic; a data problem (e.g. too few rollouts to split) is recorded, not fatal."""
     try:

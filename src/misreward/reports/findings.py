@@ -53,15 +53,18 @@ def study_cells(data: Path) -> dict[str, list[dict]]:
     return out
 
 
-def export_study(results_root, study: str, data: Path = DATA, name: str | None = None) -> Path:
+def export_study(results_root, study: str, data: Path = DATA, name: str | None = None, fill_knn: bool = False) -> Path:
     """A study store's current cells as ``data/<name or study>.csv``: config columns, the run's
     metrics and the diagnostics, one row per cell and seed, the verdict recomputed under today's
-    rules. ``name`` keeps runs of one study at different budgets apart (``distractors_L``)."""
+    rules. ``name`` keeps runs of one study at different budgets apart (``distractors_L``);
+    ``fill_knn`` measures the kNN KL of cells diagnosed before it existed, from their stored rollouts."""
     from misreward.evaluation.rows import CellRow
     from misreward.studies.store import study_results
 
     df, _ = study_results(results_root, study)
     check(len(df) > 0, f"no finished cells of study {study!r} under {results_root}; run `misreward study {study}` first")
+    if fill_knn:
+        df = _filled_knn(df, Path(results_root), study)
     df = df.assign(misidentified=[V.run_verdict(r)["misidentified"] for r in df.to_dict("records")])
     factors = [k for f in df.get("factors", []) for k in json.loads(f or "{}")]  # e.g. distractors_kept
     keep = [c for c in CellRow.config_columns() + factors + CellRow.metric_columns() if c in df] + \
@@ -73,6 +76,30 @@ def export_study(results_root, study: str, data: Path = DATA, name: str | None =
     path.parent.mkdir(parents=True, exist_ok=True)
     df[keep].sort_values(["cell", "seed"]).to_csv(path, index=False, float_format="%.6g", lineterminator="\n")
     return path
+
+
+def _filled_knn(df, root: Path, study: str):
+    """``df`` with each empty ``kl_knn`` / ``kl_knn_std`` measured as ``diagnose`` measures it now,
+    on the cell's stored reward-learning data and PREF rollouts (the same samples)."""
+    from misreward import tasks
+    from misreward.artifacts import read_json
+    from misreward.diagnostics.run import guarded, knn_shift, stored_shift_samples
+
+    df = df.copy()
+    for col in ("kl_knn", "kl_knn_std"):
+        df[col] = df[col].astype(float) if col in df else np.nan
+    for i in df.index[df["kl_knn"].isna()]:
+        path = root / "runs" / study / df.at[i, "cell"] / "results.json"
+        check(path.exists(), f"--fill-knn: no stored run {path} for cell {df.at[i, 'cell']}; "
+                             "export from the results root the study ran in")
+        results = read_json(path)
+        spec = tasks.get(results["config"]["task"])
+        for row in results["rows"]:
+            if row["feature_set"] == df.at[i, "feature_set"] and row["seed"] == df.at[i, "seed"]:
+                samples = stored_shift_samples(root, spec, row)
+                knn = guarded(lambda: knn_shift(*samples), "kNN KL") if samples else {}
+                df.loc[i, ["kl_knn", "kl_knn_std"]] = [knn.get("symmetric", np.nan), knn.get("std", np.nan)]
+    return df
 
 
 def _from_study(cell: dict, studies: dict[str, list[dict]]) -> tuple[dict, str] | None:
@@ -204,28 +231,32 @@ def _between(text: str, key: str, body: str) -> str:
     return pattern.sub(lambda _: f"{start}\n{body}\n{end}", text, count=1)
 
 
-CELLS = re.compile(r"(<!-- cells (?P<name>[A-Za-z0-9_.-]+) by=(?P<by>[A-Za-z0-9_,]+) -->\n).*?(<!-- /cells -->)", re.S)
+CELLS = re.compile(r"(<!-- cells (?P<name>[A-Za-z0-9_.-]+) by=(?P<by>[A-Za-z0-9_,]+)(?: show=(?P<show>[A-Za-z0-9_,]+))? -->\n)"
+                   r".*?(<!-- /cells -->)", re.S)
 CELL_METRICS = ("test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt", "success_pref", "success_gt")
 
 
-def cells_table(rows: list[dict], by: list[str]) -> str:
+def cells_table(rows: list[dict], by: list[str], show: list[str] = ()) -> str:
     """A study page's table of an export: one line per value of ``by``, seed means with 95 %
-    bootstrap intervals over seeds where a number decides the verdict, and the verdicts counted."""
+    bootstrap intervals over seeds where a number decides the verdict, and the verdicts counted;
+    then each column of ``show`` (e.g. ``kl_knn``) as a mean with its interval."""
     import pandas as pd
 
     from misreward.studies.aggregate import fmt_ci, summarize
 
     df = pd.DataFrame(rows)
-    missing = [c for c in [*by, "seed", *CELL_METRICS, "misidentified"] if c not in df]
+    missing = [c for c in [*by, "seed", *CELL_METRICS, "misidentified", *show] if c not in df]
     check(not missing, f"the export lacks column(s) {', '.join(missing)} that a cells table needs; re-export it")
     df["misidentified"] = df["misidentified"].astype(str) == "True"
-    summary = summarize(df, by, list(CELL_METRICS))
+    summary = summarize(df, by, [*CELL_METRICS, *show])
     lines = ["| " + " | ".join(by) + " | seeds | test acc | learned PREF / GT | true PREF [95 %] | true GT | "
-             "success PREF [95 %] / GT | misidentified |", "|" + "---|" * (len(by) + 7)]
+             "success PREF [95 %] / GT | misidentified |" + "".join(f" {c} [95 %] |" for c in show),
+             "|" + "---|" * (len(by) + 7 + len(show))]
     for (_, g), (_, r) in zip(df.groupby(by, sort=False, dropna=False), summary.iterrows()):
         lines.append("| " + " | ".join(str(r[b]) for b in by) + f" | {r['n_seeds']} | {r['test_acc']:.3f} | "
                      f"{r['learned_pref']:.3g} / {r['learned_gt']:.3g} | {fmt_ci(r, 'true_pref')} | {r['true_gt']:.2f} | "
-                     f"{fmt_ci(r, 'success_pref')} / {r['success_gt']:.2f} | {int(g['misidentified'].sum())} of {len(g)} |")
+                     f"{fmt_ci(r, 'success_pref')} / {r['success_gt']:.2f} | {int(g['misidentified'].sum())} of {len(g)} |"
+                     + "".join(f" {fmt_ci(r, c, 1)} |" for c in show))
     return "\n".join(lines)
 
 
@@ -241,7 +272,8 @@ def study_pages(root: Path, studies: dict[str, list[dict]]) -> dict[Path, str]:
         def table(m):
             check(m["name"] in studies, f"{path.name}: no export data/{m['name']}.csv for its cells table; "
                                         f"run `misreward findings --export ROOT --study S --name {m['name']}`")
-            return m.group(1) + cells_table(studies[m["name"]], m["by"].split(",")) + "\n" + m.group(4)
+            show = m["show"].split(",") if m["show"] else []
+            return m.group(1) + cells_table(studies[m["name"]], m["by"].split(","), show) + "\n" + m.group(5)
 
         out[path.relative_to(root)] = CELLS.sub(table, text)
     return out
