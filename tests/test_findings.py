@@ -179,3 +179,20 @@ def test_an_export_fills_the_knn_kl_of_cells_diagnosed_before_it_existed(copy):
     (out / "runs" / "noise" / "c0" / "results.json").unlink()
     with pytest.raises(MisrewardError, match="--fill-knn: no stored run .* for cell c0"):
         findings.export_study(out, "noise", copy / findings.DATA, fill_knn=True)
+
+
+def test_a_ratio_record_takes_both_ends_from_the_export(copy):
+    # the kNN KL with every distractor kept against none, seed means: (20 + 22) / 2 over (9 + 11) / 2 = 2.1
+    rows = [{"cell": f"k{k}-s{s}", "seed": s, "distractors_kept": k, "kl_knn": v}
+            for k, s, v in ((0, 0, 9.0), (0, 1, 11.0), (8, 0, 20.0), (8, 1, 22.0), (4, 0, 99.0))]
+    pd.DataFrame(rows).to_csv(copy / findings.DATA / "shift.csv", index=False)
+    recs = json.loads((copy / findings.DATA / "findings.json").read_text())
+    rec = next(r for r in recs if r["id"] == 17)
+    rec["inputs"] = {"ratio": {"paper": 6.216, "from": {"study": "shift", "x": "distractors_kept", "y": "kl_knn", "num": 8, "den": 0}}}
+    rec["recipe"]["paper_recipe"] = True
+    (copy / findings.DATA / "findings.json").write_text(json.dumps(recs))
+    findings.write(copy)
+    rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 17)
+    assert rec["basis"][0] == ("ratio 2.10 (kl_knn at distractors_kept = 8 / 0: 21.0 / 10.0, 2 seeds, data/shift.csv) "
+                               "vs the paper's 6.22: smaller")
+    assert rec["verdict"] == "weaker"  # the paper's side of 1, more than 2x short of its size

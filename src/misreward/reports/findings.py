@@ -131,6 +131,20 @@ def _trend(spec: dict, studies: dict[str, list[dict]], basis: list[str]) -> tupl
     return t["outcome"], False
 
 
+def _export_ratio(spec: dict, studies: dict[str, list[dict]]) -> tuple[float, str] | None:
+    """A ratio of two cells' seed means from a study's export: ``y`` at ``x`` = ``num`` over ``y`` at
+    ``x`` = ``den`` (e.g. the kNN KL with every distractor kept over none), and its provenance."""
+    rows = studies.get(spec["study"], [])
+    side = {k: [float(r[spec["y"]]) for r in rows if r.get(spec["x"]) not in (None, "") and
+                float(r[spec["x"]]) == spec[k] and r.get(spec["y"]) not in (None, "")] for k in ("num", "den")}
+    if not side["num"] or not side["den"]:
+        return None
+    num, den = (float(np.mean(side[k])) for k in ("num", "den"))
+    seeds = min(len(side["num"]), len(side["den"]))
+    return num / den, (f" ({spec['y']} at {spec['x']} = {spec['num']:g} / {spec['den']:g}: {num:.1f} / {den:.1f}, "
+                       f"{seeds} seed{'s' if seeds != 1 else ''}, data/{spec['study']}.csv)")
+
+
 # -- verdicts ----------------------------------------------------------------------------------
 def judge(rec: dict, paper: dict, studies: dict) -> dict:
     """A record's verdict from its inputs: the outcome (from its run cells against the paper's, its
@@ -153,8 +167,11 @@ def judge(rec: dict, paper: dict, studies: dict) -> dict:
     elif inp.get("trend"):
         outcome, floor = _trend(inp["trend"], studies, basis)
     elif "ratio" in inp:
-        outcome = V.ratio_outcome(inp["ratio"]["ours"], inp["ratio"]["paper"])
-        basis.append(f"ratio {inp['ratio']['ours']:.2f} vs the paper's {inp['ratio']['paper']:.2f}: {outcome}")
+        r = inp["ratio"]
+        ours = _export_ratio(r["from"], studies) if "from" in r else (r["ours"], "")
+        if ours is not None:
+            outcome = V.ratio_outcome(ours[0], r["paper"])
+            basis.append(f"ratio {ours[0]:.2f}{ours[1]} vs the paper's {r['paper']:.2f}: {outcome}")
     elif outcome:
         basis.append(f"{outcome}: {inp['judged']}")
     sat = V.saturated(inp.get("held_out_accuracy", []))
