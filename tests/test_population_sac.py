@@ -1,6 +1,8 @@
 """Population SAC against SB3's ``SAC``, step for step: the same initial weights, the same replay
 batches and the same noise give SB3's critics, target critics, actor and log entropy coefficient
 to 1e-5 after 120 updates, alone and as member 0 of three; then planted bugs each break that.
+The actor's squashed-Gaussian samples and their tanh-corrected log-probabilities are SB3's on the
+same noise too, but for one difference of SB3's float32 (``test_the_squashing_and_the_clamp...``).
 
 Only the random streams are shared with SB3's (its global torch noise for the reparameterised
 actions, its numpy draws for warm-up actions and replay indices, its env seeds); the losses, the
@@ -135,6 +137,95 @@ def test_updates_are_sb3s_updates_on_the_same_batches_and_noise(sb3_updates, mon
     assert float(sb3_updates.log_ent_coef.detach().abs().max()) > 0.05  # α did move
     start = PopulationSAC([0], OBS, ACT, SACSettings.from_kwargs(KWARGS))
     assert min(_gaps(start, sb3_updates).values()) > 100 * TOL  # and so did every tensor, the targets too
+
+
+# -- the actor's samples on the same noise ---------------------------------------------------------
+def _probe(*scales: float) -> torch.Tensor:
+    rng = np.random.default_rng(2)
+    return torch.from_numpy(np.concatenate([rng.normal(0, s, (100, OBS)) for s in scales]).astype(np.float32))
+
+
+def test_actions_and_log_probs_are_sb3s_on_the_same_noise():
+    # SB3's actor end to end (two heads, log-std clamp, reparameterised sample, tanh, corrected
+    # log-probability) and a saved member's actions against ``predict``, on observations of the
+    # actor's working range; then the gradients of action and log-probability in the actor.
+    agent = PopulationSAC([0], OBS, ACT, SACSettings.from_kwargs(KWARGS))
+    model = _sb3(agent, make_env("reacher", 1, 0))
+    x = _probe(0.1, 1)
+    actor = sac_module.PolicyActor(agent.policy_record(0, model.action_space.low, model.action_space.high))
+    assert np.allclose(actor.act(x.numpy()), model.predict(x.numpy(), deterministic=True)[0], atol=1e-6)
+    torch.manual_seed(4)
+    sampled = actor.act(x.numpy(), deterministic=False)
+    torch.manual_seed(4)
+    assert np.allclose(sampled, model.predict(x.numpy(), deterministic=False)[0], atol=1e-6)
+    torch.manual_seed(3)
+    sb3_action, sb3_log_prob = model.actor.action_log_prob(x)
+    torch.manual_seed(3)
+    action, log_prob = agent.sample(x[None], torch.randn(1, len(x), ACT))
+    assert torch.allclose(action[0], sb3_action, atol=1e-6) and torch.allclose(log_prob[0], sb3_log_prob, atol=1e-5)
+    (log_prob.mean() + action.mean()).backward()  # means, as in the update's losses
+    (sb3_log_prob.mean() + sb3_action.mean()).backward()
+    with torch.no_grad():  # each actor tensor replaced by its gradient, so that ``_pairs`` lines them up
+        for p in [*agent.actor.parameters(), *model.actor.parameters()]:
+            p.copy_(p.grad)
+    grads = {name: gap for name, gap in _gaps(agent, model).items() if name.startswith("actor")}
+    assert max(grads.values()) < TOL and max(p.abs().max() for p in agent.actor.parameters()) > 0.1, grads
+
+
+def _noise_recovered_from_the_sample(m):
+    """The Gaussian term as SB3 computes it, from (u - mean) / std."""
+    def sample(self, obs, noise):
+        mean, log_std = self.actor(obs).split(self.act_dim, dim=-1)
+        std = log_std.clamp(sac_module.LOG_STD_MIN, sac_module.LOG_STD_MAX).exp()
+        u = mean + std * noise
+        action = torch.tanh(u)
+        return action, torch.distributions.Normal(mean, std).log_prob(u).sum(-1) - torch.log(1 - action**2 + 1e-6).sum(-1)
+    m.setattr(PopulationSAC, "sample", sample)
+
+
+SAMPLING_BUGS = {
+    "none": lambda m: None,
+    "no log-std clamp": lambda m: (m.setattr(sac_module, "LOG_STD_MIN", -np.inf), m.setattr(sac_module, "LOG_STD_MAX", np.inf)),
+    "no tanh correction": lambda m: _tanh_correction(m, 0),
+    "the noise recovered as (u - mean) / std": _noise_recovered_from_the_sample,
+}
+
+
+@pytest.mark.parametrize("bug", SAMPLING_BUGS)
+def test_the_squashing_and_the_clamp_are_sb3s_where_float32_lets_sb3_compute_them(monkeypatch, bug):
+    # SB3's squashed Gaussian (``log_prob_from_params``) on the population's own means and log
+    # stds, the same noise, for observations of scale 30 and 1000: both log-std clamps, and
+    # saturated actions (exactly ±1, log(1 - a² + 1e-6) = -13.8 per dimension). Given the same
+    # inputs, because near saturation that log amplifies any rounding of the networks a
+    # millionfold. The one difference, SB3's: it recovers the noise as (u - mean) / std, which
+    # float32 cancels where the std is small next to the mean (all rows at the -20 clamp); the
+    # population uses the noise itself, so its Gaussian term is float64's to 1e-5 everywhere.
+    # Each planted bug must move the population's samples from these by more than 1e-3.
+    agent = PopulationSAC([0], OBS, ACT, SACSettings.from_kwargs(KWARGS))
+    dist = _sb3(agent, make_env("reacher", 1, 0)).actor.action_dist
+    x = _probe(30, 1000)
+    SAMPLING_BUGS[bug](monkeypatch)
+    with torch.no_grad():
+        mean, raw_log_std = agent.actor(x[None])[0].split(ACT, -1)
+        log_std = raw_log_std.clamp(-20, 2)
+        torch.manual_seed(3)
+        sb3_action, sb3_log_prob = dist.log_prob_from_params(mean, log_std)
+        torch.manual_seed(3)
+        noise = torch.randn(1, len(x), ACT)
+        action, log_prob = (v[0] for v in agent.sample(x[None], noise))
+    accurate = (log_std.exp() > 0.01 * mean.abs()).all(-1)  # where SB3's (u - mean) / std holds (4e-6 apart)
+    saturated, high, low = (sb3_action.abs() == 1).all(-1), (raw_log_std > 2).any(-1), (raw_log_std < -20).any(-1)
+    assert (saturated & accurate).sum() > 10 and (high & accurate).sum() > 50 and low.sum() > 50
+    correction = torch.log(1 - sb3_action**2 + 1e-6).sum(-1)
+    exact = (-0.5 * noise[0].double() ** 2 - log_std.double() - 0.5 * np.log(2 * np.pi)).sum(-1)
+    gaps = {"action": float((action - sb3_action).abs().max()),
+            "log-prob where SB3's is accurate": float((log_prob - sb3_log_prob).abs()[accurate].max()),
+            "Gaussian term against float64's": float((log_prob.double() + correction - exact).abs().max())}
+    if bug == "none":
+        assert max(gaps.values()) < TOL, gaps
+        assert (log_prob - sb3_log_prob).abs()[~accurate].max() > 1  # SB3's cancellation: 3.6 nats at most here
+    else:
+        assert max(gaps.values()) > 1e-3, gaps
 
 
 # -- planted bugs: each one must part member 0 from SB3 --------------------------------------------

@@ -5,8 +5,8 @@ backend), the population agent (actor, twin critics, targets, entropy coefficien
 population axis), its replay buffer, and the training loop over one gymnasium vector env of all
 members' environments. Members share the task, the algorithm and its settings; each has its own
 seed (initial weights, exploration noise, replay sampling, env seeds), environments, replay buffer
-and reward (the true one or a learned ``RewardFn``). The update follows SB3's SAC step for step but
-for when it reads the entropy coefficient (``PopulationSAC.update``).
+and reward (the true one or a learned ``RewardFn``). The update follows SB3's SAC step for step
+(``PopulationSAC.update``; tests/test_population_sac.py compares the two to 1e-5).
 """
 
 from __future__ import annotations
@@ -80,6 +80,7 @@ class PopulationSAC(PopulationAgent):
         log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
         u = mean + log_std.exp() * noise
         action = torch.tanh(u)
+        # from the noise itself: SB3's (u - mean) / std cancels in float32 where std << |mean|
         gaussian = (-0.5 * noise**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
         return action, gaussian - torch.log(1 - action**2 + 1e-6).sum(-1)  # SB3's tanh correction
 
