@@ -19,6 +19,13 @@ def test_run_prints_table_and_writes_report(tmp_path, capsys):
     assert (run_dir / "returns.png").stat().st_size > 5000 and (run_dir / "media" / "run_returns.png").exists()
     # The terminal ends with what the run found, then where the report is.
     assert "causal: " in out and ("misidentified" in out) and out.rstrip().endswith("report.html")
+    # a second seed's plan prices its reward at the measured time of the first
+    seconds = json.loads(next((tmp_path / "stages" / "rewards").glob("*/metrics.json")).read_text())["seconds"]
+    assert main([*args[:args.index("--seeds")], "--seeds", "2", *args[args.index("--seeds") + 2:], "--plan"]) == 0
+    out = capsys.readouterr().out
+    assert "2 reward models: 1 trained" in out
+    assert (f"  1 reacher reward on 12 training trajectories, minibatch: ≈ {seconds / 3600:.1f} core-hours at "
+            f"{seconds:.0f} s each (median of 1 finished here)") in out
 
 
 def test_run_rejects_bad_options_in_one_line(tmp_path, capsys):
@@ -39,6 +46,7 @@ def test_run_plan_trains_nothing_and_counts_the_paper_preset(tmp_path, capsys):
     # expert = GT seed 0, GT seeds 1-2, PREF for 2 feature sets x 3 seeds; 1M SAC steps each, as populations.
     assert "9 RL policies: 0 trained, 9 to train" in out and "6 reward models: 0 trained" in out
     assert "reacher sac (population): 9,000,000 env steps left, no finished population sac reacher policy" in out
+    assert "  6 reacher rewards on 324 training trajectories, per-pair: none finished here to time them" in out
     assert not (tmp_path / "stages").exists()
     assert main(["run", "--plan", "--features", "nope", "--out", str(tmp_path)]) == 2
     assert "unknown feature" in capsys.readouterr().err

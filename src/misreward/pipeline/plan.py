@@ -3,7 +3,10 @@ reward models its cells need (shared stages counted once), which of them the sta
 holds, the env steps left (finished pieces of a policy count as done) and, where this cache holds
 finished policies of the same task and algorithm, the core-hours those steps take at their measured
 speed per core (policies of the population backend at the speed of this cache's population
-stages). ``misreward run --plan`` and ``misreward study NAME --plan`` print it."""
+stages); and likewise the reward models left, at the median time of this cache's finished ones of
+the same task, dataset size and recipe (per-pair or minibatch), which at the paper's per-pair
+recipe and size L can cost more than the RL. ``misreward run --plan`` and ``misreward study NAME
+--plan`` print it."""
 
 from __future__ import annotations
 
@@ -32,10 +35,14 @@ class PolicyPlan:
         return self.steps_done >= self.steps
 
 
+RewardKind = tuple[str, int, bool]  # (task, training trajectories of its dataset, per-pair recipe)
+
+
 @dataclass
 class Plan:
     policies: dict[str, PolicyPlan] = field(default_factory=dict)  # stage name -> policy
     rewards: dict[str, bool] = field(default_factory=dict)  # reward stage name -> finished
+    reward_kinds: dict[str, RewardKind] = field(default_factory=dict)  # reward stage name -> what prices it
 
     def steps_left_by_backend(self) -> dict[tuple[str, str, str], int]:
         """(task, algo, backend) -> env steps still to train."""
@@ -76,6 +83,22 @@ class Plan:
             else:
                 timing = f"no finished {kind} policy here to time it"
             out.append(f"  {task} {algo}{f' ({backend})' if named else ''}: {steps:,} env steps left, {timing}")
+        left: dict[RewardKind, int] = {}
+        for name, done in self.rewards.items():
+            if not done and name in self.reward_kinds:
+                left[self.reward_kinds[name]] = left.get(self.reward_kinds[name], 0) + 1
+        timed = reward_seconds(stages)
+        for kind, n in sorted(left.items()):
+            task, trajectories, per_pair = kind
+            what = f"{task} reward{'s' if n > 1 else ''} on {trajectories} training trajectories, {'per-pair' if per_pair else 'minibatch'}"
+            if kind in timed:
+                each = statistics.median(timed[kind])
+                hours += n * each / 3600
+                timing = (f"≈ {n * each / 3600:.1f} core-hours at {f'{each / 60:.1f} min' if each >= 60 else f'{each:.0f} s'} "
+                          f"each (median of {len(timed[kind])} finished here)")
+            else:
+                timing = "none finished here to time them"
+            out.append(f"  {n} {what}: {timing}")
         if hours:
             out.append(f"  ≈ {hours / workers:.1f} h on {workers} core{'s' if workers > 1 else ''} "
                        f"({workers} cell{'s' if workers > 1 else ''} in parallel, one core and one torch thread each)")
@@ -101,12 +124,34 @@ def measured_rate(stages: Path, task: str, algo: str, backend: str = DEFAULT_BAC
     return (statistics.median(rates) if rates else None), len(rates), sizes
 
 
+def reward_seconds(stages: Path) -> dict[RewardKind, list[float]]:
+    """The training seconds of every finished reward stage under ``stages`` whose dataset stage is
+    there too, by kind (task, training trajectories, per-pair recipe)."""
+    out: dict[RewardKind, list[float]] = {}
+    for d in sorted((Path(stages) / "rewards").glob("*")):
+        if not (is_done(d) and (d / "metrics.json").exists()):
+            continue
+        config = read_json(d / "config.json")["config"]
+        dataset = Path(stages) / "datasets" / str(config.get("dataset"))
+        seconds = read_json(d / "metrics.json").get("seconds")
+        if seconds and (dataset / "config.json").exists():
+            data = read_json(dataset / "config.json")["config"]
+            kind = (data["task"], int(data["counts"]["train"]), config.get("reward", {}).get("batch_pairs") == 1)
+            out.setdefault(kind, []).append(float(seconds))
+    return out
+
+
 def add_config(plan: Plan, stages: Path, cfg: PipelineConfig) -> None:
     """Add the policies and reward models of ``cfg``'s graph to ``plan`` (a stage already there keeps its role)."""
-    for node in graph(cfg).nodes.values():
+    nodes = graph(cfg).nodes
+    for node in nodes.values():
         directory = node.directory(stages)
         if node.kind == "rewards":
             plan.rewards.setdefault(node.name, is_done(directory))
+            data = next((nodes[d].config for d in node.deps if nodes[d].kind == "datasets"), None)
+            if data is not None:
+                plan.reward_kinds.setdefault(node.name, (data["task"], int(data["counts"]["train"]),
+                                                         node.config["reward"].batch_pairs == 1))
         elif node.kind in ("policies", "rounds") and node.name not in plan.policies:
             rl = node.config["rl"]
             done = rl.steps if is_done(directory) else _pieces_done(directory)
