@@ -21,6 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture
 def copy(tmp_path):
     shutil.copytree(ROOT / "docs" / "studies", tmp_path / "docs" / "studies")
+    (tmp_path / findings.CALIBRATION).parent.mkdir(parents=True)
+    shutil.copy2(ROOT / findings.CALIBRATION, tmp_path / findings.CALIBRATION)
     return tmp_path
 
 
@@ -196,3 +198,20 @@ def test_a_ratio_record_takes_both_ends_from_the_export(copy):
     assert rec["basis"][0] == ("ratio 2.10 (kl_knn at distractors_kept = 8 / 0: 21.0 / 10.0, 2 seeds, data/shift.csv) "
                                "vs the paper's 6.22: smaller")
     assert rec["verdict"] == "weaker"  # the paper's side of 1, more than 2x short of its size
+
+
+def test_a_null_claim_is_judged_inside_each_task_of_the_calibration_set(copy):
+    # accuracy ranks PREF's outcome perfectly on task a, not at all on task b
+    rows = [{"task": "a", "test_acc": 0.9 + 0.01 * i, "recovered_fraction": 0.1 * i} for i in range(8)] + \
+           [{"task": "b", "test_acc": 0.9 + 0.01 * i, "recovered_fraction": (-1) ** i} for i in range(8)]
+    pd.DataFrame(rows).to_csv(copy / findings.CALIBRATION, index=False)
+    findings.write(copy)
+    rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 30)
+    assert rec["basis"][0] == ("a: Spearman of recovered_fraction with test_acc +1.00 (95 % +1.00 to +1.00, 8 rewards, "
+                               "calibration): opposite")
+    assert rec["basis"][1].startswith("b: Spearman of recovered_fraction with test_acc -0.22") and rec["basis"][1].endswith(": same")
+    assert rec["verdict"] == "inconclusive"  # the paper's on one task, not on the other, and not all on the paper's recipe
+    pd.DataFrame([r for r in rows if r["task"] == "b"]).to_csv(copy / findings.CALIBRATION, index=False)
+    findings.write(copy)
+    rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 30)
+    assert rec["verdict"] == "reproduced" and len(rec["basis"]) == 1

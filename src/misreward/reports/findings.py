@@ -22,6 +22,7 @@ from misreward.errors import check
 from misreward.evaluation import verdicts as V
 
 DATA = Path("docs/studies/data")
+CALIBRATION = Path("docs/probes/data/calibration.csv")  # every reward with an RL outcome (``misreward calibrate``)
 PAGE = Path("docs/studies/README.md")
 TOP = Path("README.md")
 RUN_KEYS = ("test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt", "success_pref", "success_gt", "random_return")
@@ -131,6 +132,24 @@ def _trend(spec: dict, studies: dict[str, list[dict]], basis: list[str]) -> tupl
     return t["outcome"], False
 
 
+def _null_trend(spec: dict, studies: dict[str, list[dict]], basis: list[str]) -> str | None:
+    """A claim that ``x`` does not predict ``y`` (e.g. test accuracy, PREF's recovered fraction of GT's
+    gain), judged inside each value of ``by`` (a task: its returns' scale is its own): the paper's
+    (same) where the rank correlation's 95 % interval holds 0 or lies below it, the opposite where it
+    lies above 0, i.e. where ``x`` does predict ``y`` (``verdicts.trend``)."""
+    rows = studies.get(spec["study"], [])
+    outs = []
+    for key in sorted({r[spec["by"]] for r in rows}):
+        part = [r for r in rows if r[spec["by"]] == key and r.get(spec["x"]) not in (None, "") and r.get(spec["y"]) not in (None, "")]
+        if len(part) < 4 or len({r[spec["x"]] for r in part}) < 2:
+            continue
+        t = V.trend([float(r[spec["x"]]) for r in part], [float(r[spec["y"]]) for r in part], +1)
+        outs.append("opposite" if t["outcome"] == "same" else "same")
+        basis.append(f"{key}: Spearman of {spec['y']} with {spec['x']} {t['rho']:+.2f} (95 % {t['low']:+.2f} to {t['high']:+.2f}, "
+                     f"{t['points']} rewards, {spec['study']}): {outs[-1]}")
+    return V.combine(outs) if outs else None
+
+
 def _export_ratio(spec: dict, studies: dict[str, list[dict]]) -> tuple[float, str] | None:
     """A ratio of two cells' seed means from a study's export: ``y`` at ``x`` = ``num`` over ``y`` at
     ``x`` = ``den`` (e.g. the kNN KL with every distractor kept over none), and its provenance."""
@@ -166,6 +185,8 @@ def judge(rec: dict, paper: dict, studies: dict) -> dict:
         outcome = V.combine(outs)
     elif inp.get("trend"):
         outcome, floor = _trend(inp["trend"], studies, basis)
+    elif inp.get("null_trend"):
+        outcome = _null_trend(inp["null_trend"], studies, basis)
     elif "ratio" in inp:
         r = inp["ratio"]
         ours = _export_ratio(r["from"], studies) if "from" in r else (r["ours"], "")
@@ -196,6 +217,9 @@ def judged(root: Path) -> list[dict]:
     data = root / DATA
     records = json.loads((data / "findings.json").read_text())
     paper, studies = paper_runs(data), study_cells(data)
+    if (root / CALIBRATION).exists():
+        with (root / CALIBRATION).open() as f:
+            studies["calibration"] = list(csv.DictReader(f))
     for rec in records:
         j = judge(rec, paper, studies)
         rec["verdict"], rec["provisional"], rec["basis"] = j["verdict"], j["provisional"], j["basis"]
