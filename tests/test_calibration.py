@@ -200,6 +200,10 @@ def test_check_prints_the_calibrated_probability_and_its_coverage(study, collect
     again = cal.trust(trust["signals"], "reacher", 13, cal.load_rule(rule))
     assert again["probability"] == pytest.approx(trust["probability"]) and again["outside"] == trust["outside"]
     assert ("within the calibration's coverage" in out) == (not trust["outside"])
+    loto = cal.load_rule(rule)["loto"]["auc"]
+    assert ("its interval holds 0.5: on a held-out task the rule did no better than chance" in out) == (loto["low"] <= 0.5)
+    sure = {**cal.load_rule(rule), "loto": {"auc": {"value": 0.9, "low": 0.8, "high": 0.97}}}
+    assert "no better than chance" not in cal.trust(trust["signals"], "reacher", 13, sure)["line"]
     # outside the calibration: another task, a signal beyond every calibrated value
     far = cal.trust({**trust["signals"], "probe_score": 1e3}, "lunar_lander", 13, cal.load_rule(rule))
     assert "task lunar_lander is not among the calibrated (feeding, reacher)" in far["line"]

@@ -492,6 +492,8 @@ def trust(values: dict[str, float], task: str, n_features: int, rule: dict | Non
     line = (f"calibration: P({rule['target']} after RL) = {p:.2f} from {len(names)} pre-RL signals, fitted on {rule['rows']} "
             f"rewards with RL outcomes ({rule['positives']} {rule['target']}) of {', '.join(rule['tasks'])}; "
             f"leave-one-task-out AUC {_interval(loto) if isinstance(loto, dict) and 'low' in loto else 'n/a'}")
+    if isinstance(loto, dict) and "low" in loto and loto["low"] <= 0.5:  # the rule has not shown it beats a coin on a new task
+        line += " (its interval holds 0.5: on a held-out task the rule did no better than chance, so this is a guess)"
     t = rule["tasks"].get(task)
     if t:
         line += (f"; on {task} the behaviour flag was raised for {t['flagged']} of {t['rows']} rewards, "
