@@ -141,7 +141,7 @@ def test_a_study_page_table_is_generated_from_its_export(copy):
     pd.DataFrame([{**r, "kl_knn": 10.0 * r["distractors_kept"] + r["seed"]} for r in rows]).to_csv(copy / findings.DATA / "curve.csv", index=False)
     page.write_text(page.read_text().replace("cells curve by=distractors_kept -->", "cells curve by=distractors_kept show=kl_knn -->"))
     findings.write(copy)
-    lines = page.read_text().split("show=kl_knn -->\n")[1].splitlines()
+    lines = page.read_text().split("cells curve by=distractors_kept show=kl_knn -->\n")[1].splitlines()
     assert lines[0].endswith("| misidentified | kl_knn [95 %] |") and lines[1].count("---") == 9
     assert lines[2].endswith("| 0 of 3 | 1.0 [0.0, 2.0] |") and lines[3].endswith("| 3 of 3 | 11.0 [10.0, 12.0] |")
     page.write_text(page.read_text().replace("cells curve", "cells nothing"))
