@@ -200,3 +200,14 @@ def test_study_page_renders_in_headless_chromium(report, capsys):
     assert ((pixels.max(axis=2) - pixels.min(axis=2)) > 60).mean() > 0.02
     index = seen(rep / "index.html", "ul")
     assert index["text"]["ul"][0].strip() == "distractors"
+
+
+def test_figure_labels_name_the_block_where_groups_repeat_across_blocks():
+    import pandas as pd
+
+    from misreward.reports.study_report import group_labels
+
+    s = pd.DataFrame({"block": ["drop", "klpenalty", "orpo"], "group": ["1 · full", "1 · full", "1 · full"]})
+    assert group_labels(s) == ["drop: 1 · full", "klpenalty: 1 · full", "orpo: 1 · full"]
+    one = pd.DataFrame({"block": ["", ""], "group": ["full", "causal"]})  # an unlabelled single block
+    assert group_labels(one) == ["full", "causal"] and group_labels(one.drop(columns="block")) == ["full", "causal"]

@@ -81,7 +81,15 @@ def study_figure(s: pd.DataFrame, kind: str, study: str, media: Media) -> list[F
         x, hue = GROUPED[kind]
         out.append(save(figures.grouped_bars(s, x, hue, title=study), kind,
                         f"PREF's true return and success per {x}, one bar per {hue} (GT dashed)"))
-    return out + [save(figures.pref_gt_bars(s, list(s["group"]), study), "bars", bars)]
+    return out + [save(figures.pref_gt_bars(s, group_labels(s), study), "bars", bars)]
+
+
+def group_labels(s: pd.DataFrame) -> list[str]:
+    """Each cell group's label on a figure: its group, prefixed by its block where the study has
+    several labelled blocks (the mitigations' "1 · full" is a drop, a KL λ or an ORPO λ)."""
+    if "block" in s and s["block"].fillna("").astype(str).str.len().gt(0).all() and s["block"].nunique() > 1:
+        return [f"{b}: {g}" for b, g in zip(s["block"], s["group"])]
+    return list(s["group"])
 
 
 # -- the sentences ----------------------------------------------------------------------------
