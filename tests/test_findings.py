@@ -215,3 +215,18 @@ def test_a_null_claim_is_judged_inside_each_task_of_the_calibration_set(copy):
     findings.write(copy)
     rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 30)
     assert rec["verdict"] == "reproduced" and len(rec["basis"]) == 1
+
+
+def test_a_ratio_between_named_factor_values_within_a_subset(copy):
+    rows = [{"cell": f"{t}-{f}", "seed": 0, "teacher": t, "feature_set": f, "kl_knn": v}
+            for t, f, v in (("oracle", "causal", 10.0), ("stochastic:beta=1", "causal", 13.0), ("oracle", "full", 99.0))]
+    pd.DataFrame(rows).to_csv(copy / findings.DATA / "noisy.csv", index=False)
+    recs = json.loads((copy / findings.DATA / "findings.json").read_text())
+    rec = next(r for r in recs if r["id"] == 28)
+    rec["inputs"] = {"ratio": {"paper": 1.31, "from": {"study": "noisy", "x": "teacher", "y": "kl_knn", "num": "stochastic:beta=1",
+                                                       "den": "oracle", "where": {"feature_set": "causal"}}}}
+    (copy / findings.DATA / "findings.json").write_text(json.dumps(recs))
+    findings.write(copy)
+    rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 28)
+    assert rec["basis"][0] == ("ratio 1.30 (kl_knn at teacher = stochastic:beta=1 / oracle, feature_set = causal: 13.0 / 10.0, "
+                               "1 seed, data/noisy.csv) vs the paper's 1.31: same")

@@ -153,14 +153,21 @@ def _null_trend(spec: dict, studies: dict[str, list[dict]], basis: list[str]) ->
 def _export_ratio(spec: dict, studies: dict[str, list[dict]]) -> tuple[float, str] | None:
     """A ratio of two cells' seed means from a study's export: ``y`` at ``x`` = ``num`` over ``y`` at
     ``x`` = ``den`` (e.g. the kNN KL with every distractor kept over none), and its provenance."""
-    rows = studies.get(spec["study"], [])
-    side = {k: [float(r[spec["y"]]) for r in rows if r.get(spec["x"]) not in (None, "") and
-                float(r[spec["x"]]) == spec[k] and r.get(spec["y"]) not in (None, "")] for k in ("num", "den")}
+    def at(value, wanted) -> bool:  # a factor's value as exported: a number, or a name (a teacher)
+        try:
+            return float(value) == float(wanted)
+        except ValueError:
+            return value == str(wanted)
+
+    rows = [r for r in studies.get(spec["study"], []) if all(r.get(k) == str(v) for k, v in (spec.get("where") or {}).items())]
+    side = {k: [float(r[spec["y"]]) for r in rows if r.get(spec["x"]) not in (None, "") and at(r[spec["x"]], spec[k])
+                and r.get(spec["y"]) not in (None, "")] for k in ("num", "den")}
     if not side["num"] or not side["den"]:
         return None
     num, den = (float(np.mean(side[k])) for k in ("num", "den"))
     seeds = min(len(side["num"]), len(side["den"]))
-    return num / den, (f" ({spec['y']} at {spec['x']} = {spec['num']:g} / {spec['den']:g}: {num:.1f} / {den:.1f}, "
+    where = "".join(f", {k} = {v}" for k, v in (spec.get("where") or {}).items())
+    return num / den, (f" ({spec['y']} at {spec['x']} = {spec['num']} / {spec['den']}{where}: {num:.1f} / {den:.1f}, "
                        f"{seeds} seed{'s' if seeds != 1 else ''}, data/{spec['study']}.csv)")
 
 
