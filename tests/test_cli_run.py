@@ -46,7 +46,7 @@ def test_run_plan_trains_nothing_and_counts_the_paper_preset(tmp_path, capsys):
     # expert = GT seed 0, GT seeds 1-2, PREF for 2 feature sets x 3 seeds; 1M SAC steps each, as populations.
     assert "9 RL policies: 0 trained, 9 to train" in out and "6 reward models: 0 trained" in out
     assert "reacher sac (population): 9,000,000 env steps left, no finished population sac reacher policy" in out
-    assert "  6 reacher rewards on 324 training trajectories, per-pair: none finished here to time them" in out
+    assert "reacher rewards on" not in out  # nothing finished here times a reward: no line for them
     assert not (tmp_path / "stages").exists()
     assert main(["run", "--plan", "--features", "nope", "--out", str(tmp_path)]) == 2
     assert "unknown feature" in capsys.readouterr().err

@@ -88,7 +88,8 @@ class Plan:
             if not done and name in self.reward_kinds:
                 left[self.reward_kinds[name]] = left.get(self.reward_kinds[name], 0) + 1
         timed = reward_seconds(stages)
-        for kind, n in sorted(left.items()):
+        # an empty cache times nothing: the first line's count says all there is to say
+        for kind, n in sorted(left.items()) if any(k in timed for k in left) else []:
             task, trajectories, per_pair = kind
             what = f"{task} reward{'s' if n > 1 else ''} on {trajectories} training trajectories, {'per-pair' if per_pair else 'minibatch'}"
             if kind in timed:
