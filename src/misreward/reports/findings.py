@@ -114,11 +114,15 @@ def _from_study(cell: dict, studies: dict[str, list[dict]]) -> tuple[dict, str] 
     return means, f"data/{src['study']}.csv ({len(match)} rows)"
 
 
+def _where(rows: list[dict], spec: dict) -> list[dict]:
+    """The export rows matching a record's ``where`` (column -> value), all of them without one."""
+    return [r for r in rows if all(r.get(k) == str(v) for k, v in (spec.get("where") or {}).items())]
+
+
 def _trend(spec: dict, studies: dict[str, list[dict]], basis: list[str]) -> tuple[str | None, bool]:
     """A factor curve's outcome from its study's export (``verdicts.trend``); with ``floor_at``, the
     curve's start misidentified in most seeds is a floor (nothing left to fall), said in the basis."""
-    rows = [r for r in studies.get(spec["study"], [])
-            if all(r.get(k) == str(v) for k, v in (spec.get("where") or {}).items())]
+    rows = _where(studies.get(spec["study"], []), spec)
     if not rows:
         return None, False
     t = V.trend([float(r[spec["x"]]) for r in rows], [float(r[spec["y"]]) for r in rows], spec["sign"])
@@ -159,7 +163,7 @@ def _export_ratio(spec: dict, studies: dict[str, list[dict]]) -> tuple[float, st
         except ValueError:
             return value == str(wanted)
 
-    rows = [r for r in studies.get(spec["study"], []) if all(r.get(k) == str(v) for k, v in (spec.get("where") or {}).items())]
+    rows = _where(studies.get(spec["study"], []), spec)
     side = {k: [float(r[spec["y"]]) for r in rows if r.get(spec["x"]) not in (None, "") and at(r[spec["x"]], spec[k])
                 and r.get(spec["y"]) not in (None, "")] for k in ("num", "den")}
     if not side["num"] or not side["den"]:
