@@ -230,3 +230,29 @@ def test_a_ratio_between_named_factor_values_within_a_subset(copy):
     rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 28)
     assert rec["basis"][0] == ("ratio 1.30 (kl_knn at teacher = stochastic:beta=1 / oracle, feature_set = causal: 13.0 / 10.0, "
                                "1 seed, data/noisy.csv) vs the paper's 1.31: same")
+
+
+def test_several_ratios_are_judged_together_and_a_beside_one_only_reported(copy):
+    rows = [{"cell": f"{t}-{f}", "seed": 0, "teacher": t, "feature_set": f, "kl_knn": v}
+            for t, f, v in (("oracle", "causal", 10.0), ("stochastic:beta=1", "causal", 10.5),
+                            ("oracle", "full", 10.0), ("stochastic:beta=1", "full", 13.0))]
+    pd.DataFrame(rows).to_csv(copy / findings.DATA / "noisy.csv", index=False)
+    recs = json.loads((copy / findings.DATA / "findings.json").read_text())
+    rec = next(r for r in recs if r["id"] == 28)
+
+    def ratio(fs, **kw):
+        return {"paper": 1.31, "from": {"study": "noisy", "x": "teacher", "y": "kl_knn", "num": "stochastic:beta=1",
+                                        "den": "oracle", "where": {"feature_set": fs}}, "label": fs, **kw}
+    rec["inputs"] = {"ratio": [ratio("causal"), ratio("full", beside=True)]}
+    rec["recipe"]["paper_recipe"] = True
+    (copy / findings.DATA / "findings.json").write_text(json.dumps(recs))
+    findings.write(copy)
+    rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 28)
+    assert rec["basis"][0].startswith("causal: ratio 1.05") and rec["basis"][0].endswith(": smaller")
+    assert rec["basis"][1].startswith("full: ratio 1.30") and rec["basis"][1].endswith(": same (beside, not judged)")
+    assert rec["verdict"] == "weaker"  # only the judged reading counts
+    rec_all = json.loads((copy / findings.DATA / "findings.json").read_text())
+    next(r for r in rec_all if r["id"] == 28)["inputs"] = {"ratio": [ratio("causal"), ratio("full")]}
+    (copy / findings.DATA / "findings.json").write_text(json.dumps(rec_all))
+    findings.write(copy)
+    assert next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 28)["verdict"] == "weaker"

@@ -86,6 +86,9 @@ def test_saturation_ratio_and_provisional():
     assert v.saturated([0.96, 0.997]) and not v.saturated([0.96, 0.996])
     assert v.ratio_outcome(2.0, 2.2) == "same" and v.ratio_outcome(1.5, 6.8) == "smaller"
     assert v.ratio_outcome(0.76, 9.7) == "opposite"
+    # effects, not ratios: 1.06 is within a factor 2 of 1.31 but its effect is a fifth of the paper's
+    assert v.ratio_outcome(1.06, 1.31) == "smaller" and v.ratio_outcome(1.2, 1.31) == "same"
+    assert v.ratio_outcome(0.85, 0.9) == "same" and v.ratio_outcome(0.99, 0.8) == "smaller"
     assert v.provisional(1, 3) == ["1 of 3 seeds"] and v.provisional(3, 3) == []
     assert v.provisional(3, 3, below_budget=True, cells_missing=True) == ["budget below the paper's",
                                                                           "some of the paper's cells not run"]

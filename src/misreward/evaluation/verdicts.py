@@ -80,11 +80,14 @@ def saturated(held_out_accuracies) -> bool:
 
 
 def ratio_outcome(ours: float, paper: float) -> str:
-    """A ratio against the paper's: same side of 1 and within ``SIZE_FACTOR`` (same), same side only
-    (smaller), the other side (opposite)."""
+    """A ratio against the paper's, compared as effects (log ratios, so that 1.06 is not "roughly"
+    the paper's 1.31 although within a factor 2 of it): the same side of 1 with an effect within
+    ``SIZE_FACTOR`` of the paper's (same), the same side only (smaller), the other side (opposite)."""
+    check(ours > 0 and paper > 0 and paper != 1, f"a ratio outcome needs positive ratios and a paper ratio other than 1; "
+                                                 f"got ours {ours}, paper {paper}")
     if (ours > 1) != (paper > 1):
         return "opposite"
-    return "same" if abs(math.log(ours / paper)) <= math.log(SIZE_FACTOR) else "smaller"
+    return "same" if 1 / SIZE_FACTOR <= math.log(ours) / math.log(paper) <= SIZE_FACTOR else "smaller"
 
 
 def trend(x, y, expected_sign: int, resamples: int = 2000, seed: int = 0) -> dict:

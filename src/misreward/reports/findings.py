@@ -199,11 +199,17 @@ def judge(rec: dict, paper: dict, studies: dict) -> dict:
     elif inp.get("null_trend"):
         outcome = _null_trend(inp["null_trend"], studies, basis)
     elif "ratio" in inp:
-        r = inp["ratio"]
-        ours = _export_ratio(r["from"], studies) if "from" in r else (r["ours"], "")
-        if ours is not None:
-            outcome = V.ratio_outcome(ours[0], r["paper"])
-            basis.append(f"ratio {ours[0]:.2f}{ours[1]} vs the paper's {r['paper']:.2f}: {outcome}")
+        # one ratio, or several (cells, readings); a ratio marked ``beside`` is reported, not judged
+        outs = []
+        for r in inp["ratio"] if isinstance(inp["ratio"], list) else [inp["ratio"]]:
+            ours = _export_ratio(r["from"], studies) if "from" in r else (r["ours"], "")
+            if ours is not None:
+                o = V.ratio_outcome(ours[0], r["paper"])
+                outs += [] if r.get("beside") else [o]
+                label = f"{r['label']}: " if r.get("label") else ""
+                basis.append(f"{label}ratio {ours[0]:.2f}{ours[1]} vs the paper's {r['paper']:.2f}: {o}"
+                             + (" (beside, not judged)" if r.get("beside") else ""))
+        outcome = V.combine(outs) if outs else None
     elif outcome:
         basis.append(f"{outcome}: {inp['judged']}")
     sat = V.saturated(inp.get("held_out_accuracy", []))
