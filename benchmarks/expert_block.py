@@ -29,7 +29,6 @@ from common import machine  # noqa: E402
 from reward_shapes import shape  # noqa: E402
 
 from misreward import tasks  # noqa: E402
-from misreward.artifacts import read_json  # noqa: E402
 from misreward.data.trajectories import Trajectories  # noqa: E402
 from misreward.pipeline.config import preset  # noqa: E402
 from misreward.pipeline.graph import graph  # noqa: E402
@@ -39,9 +38,9 @@ LAST_CM, TORQUE = 0.05, 0.2  # the probe's distance and per-joint torque (benchm
 
 
 def build(root: Path, name: str, expert_steps: int | None, seeds: tuple[int, ...] = (0, 1, 2),
-          members: int = 0, lr: float | None = None) -> tuple[list[Path], list[str]]:
+          members: int = 0, lr: float | None = None) -> tuple[list[Path], list[tuple[str, dict]]]:
     """The preset's expert, size-L datasets (``seeds``) and `causal` per-pair rewards (``members``
-    per dataset when > 0), built or reused; returns the dataset directories and the reward stage names."""
+    per dataset when > 0), built or reused; returns the dataset directories and each reward's stage name and config."""
     overrides = {"size": "L", "seeds": tuple(seeds), "feature_sets": ("causal",), "ensemble.members": members}
     if expert_steps:
         overrides["expert.steps"] = expert_steps
@@ -54,7 +53,7 @@ def build(root: Path, name: str, expert_steps: int | None, seeds: tuple[int, ...
             if node.role in ROLES and all(d in dirs for d in node.deps):
                 dirs[node.key] = node.run(stages, dirs)
     datasets = [dirs[g.datasets[s]] for s in sorted(g.datasets)]
-    rewards = [dirs[k].name for k, n in g.nodes.items() if n.role == "reward"]
+    rewards = [(dirs[k].name, n.config) for k, n in g.nodes.items() if n.role == "reward"]
     return datasets, rewards
 
 
@@ -106,8 +105,7 @@ def main() -> None:
         print(f"{name}: ε = 0 block of {b['n']} trajectories: total {b['total']:.2f} = distance {b['distance']:.2f} "
               f"+ torque {b['torque']:.2f}; final distance (median) {b['final_distance']:.3f}; success {b['success']:.2f}")
         rows = []
-        for reward in rewards:
-            config = read_json(args.root / "stages" / "rewards" / reward / "config.json")["config"]
+        for reward, config in rewards:
             pays, costs = trade_off(args.root / "stages", reward)
             rows.append((pays, costs))
             print(f"  causal reward, data seed {config['seed']} member {config.get('member', 0)} ({reward}): "
