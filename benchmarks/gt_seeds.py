@@ -1,0 +1,110 @@
+"""Measurement: a task's GT policies (PPO or SAC on the true reward) trained by two presets side by
+side, seeds 0..K-1, and each one's deterministic policy after every piece of its training
+evaluated on the same episodes: does one backend learn more slowly than the other, beyond what
+the seeds spread?
+
+    python benchmarks/gt_seeds.py ROOT --task itch_scratching --presets paper-sb3 paper-population --seeds 0 1 2 --workers 2
+
+ROOT is a results root: the GT policy stages are the pipeline's own (built or reused under
+ROOT/stages through its graph and executor, so they are resumable piece by piece and a later
+`misreward run` or study of the same preset and task reuses them; seed 0's GT is also the
+preset's expert). Only GT policies and their evaluations are built, never data, rewards or PREF.
+A preset whose backend trains populations trains its seeds as one population. Then every piece
+file of every policy is evaluated on `--episodes` episodes (seed 10,000 + seed, the pipeline's
+evaluation episodes) and the table printed: per piece, each seed's true return and success, and
+per preset the seeds' mean with a 95 % t interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import stats
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import machine  # noqa: E402
+
+from misreward.artifacts import read_json  # noqa: E402
+from misreward.evaluation.policy_eval import evaluate_policy, summarize  # noqa: E402
+from misreward.pipeline.config import preset  # noqa: E402
+from misreward.pipeline.execute import InProcess, Pool, execute  # noqa: E402
+from misreward.pipeline.graph import graph, upstream  # noqa: E402
+from misreward.policy import backends  # noqa: E402
+from misreward.policy.population.stages import POLICIES  # noqa: E402
+from misreward.policy.pieces import RECORD, piece_file  # noqa: E402
+
+
+def build(root: Path, name: str, task: str, seeds: tuple[int, ...], workers: int, steps: int | None) -> dict[int, Path]:
+    """The preset's GT policy stages of ``seeds`` (and their evaluations), built or reused; seed -> stage.
+    ``steps`` shortens the training (pieces of half of it)."""
+    short = {"rl.steps": steps, "rl.chunk_steps": steps // 2, "expert.steps": steps, "expert.chunk_steps": steps // 2} if steps else {}
+    g = graph(preset(name, task=task, seeds=seeds, **short))
+    branches = {b.seed: b for b in g.branches}  # one per seed and feature set: the GT is the same node
+    keys = [k for b in branches.values() for k in (b.gt, b.gt_eval)]
+    with Pool(workers) if workers > 1 else InProcess() as runner:
+        dirs = execute(upstream(g.nodes, keys), root / "stages", runner)
+    return {seed: dirs[b.gt] for seed, b in branches.items()}
+
+
+def piece_policy(stage: Path, k: int):
+    """The deterministic policy that piece ``k`` of a policy stage left, by its backend."""
+    path = piece_file(stage / "pieces", k)
+    if backends.stage_backend(stage).name == "population":
+        record = torch.load(path, map_location="cpu", weights_only=False)["policy"]
+        actor = POLICIES[record["format"]](record)
+
+        def act(obs):  # one observation gets one action, as the backend's own loader
+            action = actor.act(obs, True)
+            return action[0] if np.ndim(obs) == 1 else action
+        return act
+    return backends.load(stage, str(path.relative_to(stage)))
+
+
+def curve(task: str, stage: Path, seed: int, episodes: int) -> list[dict]:
+    """Each piece's steps and its policy's evaluation (the pipeline's episodes of ``seed``)."""
+    records = read_json(stage / "pieces" / RECORD)
+    return [{"steps": r["num_timesteps"], **summarize(evaluate_policy(task, piece_policy(stage, k), episodes, seed=10_000 + seed))}
+            for k, r in enumerate(records)]
+
+
+def interval(values: np.ndarray) -> str:
+    if len(values) < 2:
+        return f"{values.mean():.1f}"
+    half = stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
+    return f"{values.mean():.1f} [{values.mean() - half:.1f}, {values.mean() + half:.1f}]"
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("root", type=Path)
+    ap.add_argument("--task", default="itch_scratching")
+    ap.add_argument("--presets", nargs="+", default=["paper-sb3", "paper-population"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--steps", type=int, help="shorten every GT's training to this many steps (a smoke run)")
+    ap.add_argument("--build-only", action="store_true", help="train (or resume) the policies, print nothing")
+    args = ap.parse_args()
+    print(f"machine: {machine()}", flush=True)
+    stages = {name: build(args.root, name, args.task, tuple(args.seeds), args.workers, args.steps) for name in args.presets}
+    if args.build_only:
+        return
+    print(f"{args.task} GT, deterministic policy after each piece, {args.episodes} episodes: true return / success", flush=True)
+    for name, by_seed in stages.items():
+        curves = {seed: curve(args.task, stage, seed, args.episodes) for seed, stage in by_seed.items()}
+        for k, point in enumerate(curves[args.seeds[0]]):
+            rows = [curves[s][k] for s in args.seeds]
+            returns, success = np.array([r["true_return"] for r in rows]), np.array([r["success"] for r in rows])
+            seeds = ", ".join(f"{r['true_return']:.1f} / {r['success']:.2f}" for r in rows)
+            print(f"  {name:18s} {point['steps']:>9d} steps: {seeds}; mean return {interval(returns)}, "
+                  f"success {success.mean():.2f}", flush=True)
+        for seed, stage in by_seed.items():
+            print(f"  {name:18s} seed {seed}: stage {stage.name}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
