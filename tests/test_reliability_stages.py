@@ -170,7 +170,9 @@ def test_reward_train_replaces_a_model_only_when_the_new_one_is_complete(tmp_pat
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"
 
 
-def test_ctrl_c_during_reward_train_says_nothing_about_stages(tmp_path):
+@pytest.mark.parametrize("sig, code, said", [(signal.SIGINT, 130, "misreward: interrupted"),
+                                              (signal.SIGTERM, 143, "misreward: terminated (SIGTERM)")])
+def test_ctrl_c_or_sigterm_during_reward_train_says_nothing_about_stages(tmp_path, sig, code, said):
     train = write_data(tmp_path)
     # SIGINT at its default in the child: a suite started in the background (nohup, `&`) hands its
     # children an ignored SIGINT, which Python then keeps ignoring, and the test would hang.
@@ -181,12 +183,12 @@ def test_ctrl_c_during_reward_train_says_nothing_about_stages(tmp_path):
     while time.time() < deadline and not list(tmp_path.glob(".m.tmp-*")):
         time.sleep(0.05)
     time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     err = proc.communicate(timeout=60)[1]
     # 130, or killed by SIGINT: under `python -m`, CPython ends by re-raising SIGINT once a KeyboardInterrupt
     # has left code it ran through PyRun_String (as an extension's import can), even one we caught after.
     # A shell sees 130 either way.
-    assert proc.returncode in (130, -signal.SIGINT) and err.strip().splitlines()[-1] == "misreward: interrupted", err
+    assert proc.returncode in (code, -sig) and err.strip().splitlines()[-1] == said, err
     assert not (tmp_path / "m").exists() and not list(tmp_path.glob(".m.tmp-*"))
 
 

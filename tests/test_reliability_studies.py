@@ -12,6 +12,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from misreward.evaluation.rows import RunRow
 from misreward.reports.html import render
 from misreward.studies import run_study, store
@@ -169,13 +171,22 @@ def test_ray_sweep_resumes_after_its_driver_is_sigkilled(tmp_path):
     assert len(after) == 4 and {k: after[k] for k in first} == first  # no finished cell lost or re-run
 
 
-def test_ray_cells_run_at_the_drivers_priority():
-    """Ray's default nice 15 made cells yield to any other work on the machine."""
+def test_ray_cells_run_at_the_drivers_priority_and_sigterm_stays_an_interruption():
+    """Ray's default nice 15 made cells yield to any other work on the machine; its driver's SIGTERM
+    handler exits with sys.exit(1), which the CLI read as a user module's exit."""
+    from misreward.progress import Terminated, interrupts_kept
     from misreward.studies.runner import init_ray
 
     _shutdown_ray()
-    ray = init_ray(num_cpus=1)
+    previous = signal.getsignal(signal.SIGTERM)
     try:
-        assert ray.get(ray.remote(lambda: os.nice(0)).remote()) == os.nice(0)
+        with interrupts_kept():
+            ray = init_ray(num_cpus=1)
+            assert ray.get(ray.remote(lambda: os.nice(0)).remote()) == os.nice(0)
+            with pytest.raises(Terminated):
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(5)
+        assert signal.getsignal(signal.SIGTERM) == previous
     finally:
         _shutdown_ray()
+        signal.signal(signal.SIGTERM, previous)

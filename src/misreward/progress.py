@@ -90,6 +90,22 @@ def describe(beat: dict) -> str:
     return f"{beat['desc']}: {100 * done / total:.0f}% of {total:,} {beat['unit']}s, ETA {eta}"
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, a scheduler's stop), unwound as Ctrl-C is, so finished stages are kept and the
+    CLI says so; Ray's driver handler would instead ``sys.exit(1)`` and read as a module's own exit."""
+
+
+def _terminate(signum, frame):
+    raise Terminated
+
+
+def sigterm_as_interrupt() -> None:
+    """Raise ``Terminated`` on SIGTERM from now on (main thread only: elsewhere Python sets no
+    handlers). ``ray.init`` installs its own, so the study runner calls this again after it."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
+
+
 @contextmanager
 def interrupts_kept():
     """Ctrl-C as a KeyboardInterrupt that cannot be lost. Python raises it at the next bytecode,
@@ -99,9 +115,17 @@ def interrupts_kept():
     raises it again. A SIGINT that is ignored (a job started with ``nohup`` or ``&``) stays ignored,
     and a call from another thread (where Python cannot set handlers) is left as it was."""
     global _interrupted
-    previous = signal.getsignal(signal.SIGINT)
-    if previous is not signal.default_int_handler or threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread():
         yield
+        return
+    previous_term = signal.getsignal(signal.SIGTERM)
+    sigterm_as_interrupt()
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is not signal.default_int_handler:
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGTERM, previous_term)
         return
 
     def handler(signum, frame):
@@ -115,6 +139,7 @@ def interrupts_kept():
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGTERM, previous_term)
         _interrupted = False
 
 

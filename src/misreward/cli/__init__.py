@@ -16,7 +16,7 @@ from contextlib import contextmanager
 
 from misreward.artifacts import VERIFY_ENV
 from misreward.errors import MisrewardError, one_line
-from misreward.progress import configure_logging, interrupts_kept
+from misreward.progress import Terminated, configure_logging, interrupts_kept
 
 COMMAND_MODULES = [  # in the order of ``misreward --help`` (and of docs/guide/cli.md)
     "misreward.cli.tasks",
@@ -90,9 +90,9 @@ def _run(args) -> int:
         print(f"misreward: error: code outside misreward (a task or reward module) called sys.exit({e.code!r}) during "
               f"{args.command}; remove the call from that module", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         kept = "; finished stages are kept and reused on rerun" if args.command in STAGE_COMMANDS else ""
-        print(f"misreward: interrupted{kept}", file=sys.stderr)
-        return 130
+        print(f"misreward: {'terminated (SIGTERM)' if isinstance(e, Terminated) else 'interrupted'}{kept}", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
     return 0 if result is None else int(result)
 

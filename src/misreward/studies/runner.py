@@ -27,7 +27,7 @@ from misreward.evaluation.table import verdict
 from misreward.pipeline.config import PipelineConfig
 from misreward.pipeline.execute import InProcess, Job, execute, is_population, run_jobs
 from misreward.pipeline.graph import Node, graph, upstream
-from misreward.progress import PROGRESS_DIR_ENV, StatusLine
+from misreward.progress import PROGRESS_DIR_ENV, StatusLine, sigterm_as_interrupt
 from misreward.studies import store
 from misreward.studies.definitions import Cell, Study, build_cells, get_study, hidden_label
 from misreward.validation import check_value
@@ -315,6 +315,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None):
             ray.init(num_cpus=num_cpus, **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as e:
         raise MisrewardError(f"cannot start or join Ray ({'address ' + address if address else 'local'}): {one_line(e)}") from None
+    sigterm_as_interrupt()
     return ray
 
 
