@@ -22,7 +22,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import torch
 from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -34,7 +33,6 @@ from misreward.pipeline.config import preset  # noqa: E402
 from misreward.pipeline.execute import InProcess, Pool, execute  # noqa: E402
 from misreward.pipeline.graph import graph, upstream  # noqa: E402
 from misreward.policy import backends  # noqa: E402
-from misreward.policy.population.stages import POLICIES  # noqa: E402
 from misreward.policy.pieces import RECORD, piece_file  # noqa: E402
 
 
@@ -52,16 +50,7 @@ def build(root: Path, name: str, task: str, seeds: tuple[int, ...], workers: int
 
 def piece_policy(stage: Path, k: int):
     """The deterministic policy that piece ``k`` of a policy stage left, by its backend."""
-    path = piece_file(stage / "pieces", k)
-    if backends.stage_backend(stage).name == "population":
-        record = torch.load(path, map_location="cpu", weights_only=False)["policy"]
-        actor = POLICIES[record["format"]](record)
-
-        def act(obs):  # one observation gets one action, as the backend's own loader
-            action = actor.act(obs, True)
-            return action[0] if np.ndim(obs) == 1 else action
-        return act
-    return backends.load(stage, str(path.relative_to(stage)))
+    return backends.load(stage, str(piece_file(stage / "pieces", k).relative_to(stage)))
 
 
 def curve(task: str, stage: Path, seed: int, episodes: int) -> list[dict]:

@@ -107,6 +107,9 @@ def test_each_member_lands_as_its_own_policy_stage(landed):
     assert not np.allclose(det(obs), load_stage_policy(dirs[0]).policy_fns()[0](obs))
     # one observation, one action: the shape env.step takes (the assistive tasks reject (1, A))
     assert pipeline.stage_policy(dirs[1])(obs[0]).shape == (2,) and pipeline.stage_policy(dirs[1])(obs).shape == (5, 2)
+    # a piece's policy, as benchmarks/gt_seeds.py evaluates each: the last one is the final policy, the first is not
+    assert np.array_equal(backends.load(dirs[1], "pieces/piece_002.pt")(obs), det(obs))
+    assert not np.allclose(backends.load(dirs[1], "pieces/piece_000.pt")(obs), det(obs))
     assert backends.train(jobs) == dirs  # cached: nothing trains again
 
 

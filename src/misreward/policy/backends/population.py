@@ -63,8 +63,9 @@ class Population(Backend):
         return [job.directory for job in jobs]
 
     def load(self, policy_dir: Path, file: str = POLICY_FILE, deterministic: bool = True):
-        check(file == POLICY_FILE, f"population policy stages keep no checkpoints ({file}); only their final policy")
-        actor = load_stage_policy(policy_dir)
+        check(file == POLICY_FILE or Path(file).parent.name == "pieces",
+              f"population policy stages keep no checkpoints ({file}); only their final policy and pieces/")
+        actor = load_stage_policy(policy_dir, file)
 
         def act(obs):  # sampled with torch's global RNG, as SB3's; one observation gets one action
             action = actor.act(obs, deterministic)

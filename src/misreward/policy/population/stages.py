@@ -16,11 +16,14 @@ SETTINGS = {"sac": sac.SACSettings, "ppo": ppo.PPOSettings}
 POLICIES: dict[str, type[MemberPolicy]] = {sac.POLICY_FORMAT: sac.PolicyActor, ppo.POLICY_FORMAT: ppo.GaussianActor}
 
 
-def load_stage_policy(policy_dir: Path) -> MemberPolicy:
-    """A population stage's policy (SAC or PPO): ``.policy_fns()`` gives deterministic and stochastic actions."""
-    path = Path(policy_dir) / POLICY_FILE
-    with stage_file(path, f"the population policy {POLICY_FILE}"):
+def load_stage_policy(policy_dir: Path, file: str = POLICY_FILE) -> MemberPolicy:
+    """A population stage's policy (SAC or PPO): ``.policy_fns()`` gives deterministic and stochastic
+    actions. ``file`` may name one of its pieces (``pieces/piece_NNN.pt``): the policy that piece left."""
+    path = Path(policy_dir) / file
+    with stage_file(path, f"the population policy {file}"):
         record = load_record(path)
+        if file != POLICY_FILE:
+            record = record.get("policy", {})  # a piece's state holds the policy beside its optimiser's
         if record.get("format") not in POLICIES:
             raise MisrewardError(f"{path} is no population policy (format {record.get('format')!r}); delete its stage and retrain it")
         return POLICIES[record["format"]](record)
