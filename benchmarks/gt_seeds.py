@@ -12,7 +12,8 @@ preset's expert). Only GT policies and their evaluations are built, never data, 
 A preset whose backend trains populations trains its seeds as one population. Then every piece
 file of every policy is evaluated on `--episodes` episodes (seed 10,000 + seed, the pipeline's
 evaluation episodes) and the table printed: per piece, each seed's true return and success, and
-per preset the seeds' mean with a 95 % t interval.
+per preset the seeds' mean with a 95 % t interval and mean log std (SB3's stages also keep their
+TensorBoard logs: approx-KL, clip fraction, explained variance, losses per update).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -33,6 +35,7 @@ from misreward.pipeline.config import preset  # noqa: E402
 from misreward.pipeline.execute import InProcess, Pool, execute  # noqa: E402
 from misreward.pipeline.graph import graph, upstream  # noqa: E402
 from misreward.policy import backends  # noqa: E402
+from misreward.policy.weights import load_policy  # noqa: E402
 from misreward.policy.pieces import RECORD, piece_file  # noqa: E402
 
 
@@ -53,10 +56,19 @@ def piece_policy(stage: Path, k: int):
     return backends.load(stage, str(piece_file(stage / "pieces", k).relative_to(stage)))
 
 
+def log_std(stage: Path, k: int) -> float:
+    """Piece ``k``'s Gaussian log std, mean over action dimensions (how much the policy still explores)."""
+    path = piece_file(stage / "pieces", k)
+    if backends.stage_backend(stage).name == "population":
+        return float(torch.load(path, weights_only=True)["policy"]["log_std"].mean())
+    return float(load_policy(path).policy.log_std.detach().mean())
+
+
 def curve(task: str, stage: Path, seed: int, episodes: int) -> list[dict]:
-    """Each piece's steps and its policy's evaluation (the pipeline's episodes of ``seed``)."""
+    """Each piece's steps, log std and its policy's evaluation (the pipeline's episodes of ``seed``)."""
     records = read_json(stage / "pieces" / RECORD)
-    return [{"steps": r["num_timesteps"], **summarize(evaluate_policy(task, piece_policy(stage, k), episodes, seed=10_000 + seed))}
+    return [{"steps": r["num_timesteps"], "log_std": log_std(stage, k),
+             **summarize(evaluate_policy(task, piece_policy(stage, k), episodes, seed=10_000 + seed))}
             for k, r in enumerate(records)]
 
 
@@ -90,7 +102,7 @@ def main():
             returns, success = np.array([r["true_return"] for r in rows]), np.array([r["success"] for r in rows])
             seeds = ", ".join(f"{r['true_return']:.1f} / {r['success']:.2f}" for r in rows)
             print(f"  {name:18s} {point['steps']:>9d} steps: {seeds}; mean return {interval(returns)}, "
-                  f"success {success.mean():.2f}", flush=True)
+                  f"success {success.mean():.2f}, log std {np.mean([r['log_std'] for r in rows]):.2f}", flush=True)
         for seed, stage in by_seed.items():
             print(f"  {name:18s} seed {seed}: stage {stage.name}", flush=True)
 
