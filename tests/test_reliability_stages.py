@@ -46,6 +46,9 @@ def test_manifest_records_every_file_and_a_reused_stage_is_not_rebuilt(tmp_path)
     assert manifest["config_hash"] == d.name and set(manifest["files"]) == {"a.npy", "sub/b.txt", "config.json"}
     assert manifest["files"]["sub/b.txt"]["size"] == 5
     assert stage(tmp_path, builds) == d and len(builds) == 1
+    slow = artifacts.run_stage(tmp_path, "things", {"n": 2}, lambda out: time.sleep(0.3))
+    built = json.loads((slow / artifacts.MANIFEST_FILE).read_text())["built"]  # what benchmarks/stage_times.py sums
+    assert 0.3 <= built["seconds"] < 5 and built["host"] == socket.gethostname()
 
 
 @pytest.mark.parametrize("damage, verify", [

@@ -34,7 +34,8 @@ log = logging.getLogger("misreward")
 CONFIG_FILE = "config.json"
 DONE_FILE = "DONE"
 OWNER_FILE = "OWNER"  # "host pid" of the process building a temporary stage directory
-MANIFEST_FILE = "MANIFEST.json"  # {"config_hash", "files": {relative path: {"size", "sha256"}}}
+# {"config_hash", "files": {relative path: {"size", "sha256"}}, "built": {"seconds", "host", "finished"}}
+MANIFEST_FILE = "MANIFEST.json"
 VERIFY_ENV = "MISREWARD_VERIFY"  # "1": check reused stages' digests, not only their sizes
 # Files of older versions that hold pickles (SB3's policy / checkpoint / piece zips, its pickled
 # replay buffers): never loaded; a stage holding one is stale and is rebuilt.
@@ -158,11 +159,15 @@ def _stage_files(directory: Path) -> list[Path]:
                   and p.relative_to(directory).as_posix() not in skip)
 
 
-def write_manifest(directory: Path, config: Any) -> None:
+def write_manifest(directory: Path, config: Any, seconds: float | None = None) -> None:
+    """The stage's files with sizes and digests, and, from ``run_stage``, how long its build took
+    where (wall seconds of ``build`` in this process; ``benchmarks/stage_times.py`` sums them)."""
     directory = Path(directory)
     files = {p.relative_to(directory).as_posix(): {"size": p.stat().st_size, "sha256": _digest(p)}
              for p in _stage_files(directory)}
-    write_json(directory / MANIFEST_FILE, {"config_hash": config_hash(config), "files": files})
+    built = {} if seconds is None else {"built": {"seconds": round(seconds, 3), "host": socket.gethostname(),
+                                                  "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}}
+    write_json(directory / MANIFEST_FILE, {"config_hash": config_hash(config), "files": files, **built})
 
 
 def verify_requested() -> bool:
@@ -292,10 +297,11 @@ def _build_stage(final: Path, stage: str, config: Any, build: Callable[[Path], N
     try:
         (tmp / OWNER_FILE).write_text(f"{socket.gethostname()} {os.getpid()}\n")
         write_json(tmp / CONFIG_FILE, {"stage": stage, "config": config})
+        began = time.monotonic()
         with naming(final):
             build(tmp)
         (tmp / OWNER_FILE).unlink()
-        write_manifest(tmp, config)
+        write_manifest(tmp, config, time.monotonic() - began)
         (tmp / DONE_FILE).write_text("")
         set_modes(tmp)
         if is_done(final):  # another process finished the same stage meanwhile: keep theirs
