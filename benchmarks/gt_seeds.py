@@ -12,8 +12,10 @@ preset's expert). Only GT policies and their evaluations are built, never data, 
 A preset whose backend trains populations trains its seeds as one population. Then every piece
 file of every policy is evaluated on `--episodes` episodes (seed 10,000 + seed, the pipeline's
 evaluation episodes) and the table printed: per piece, each seed's true return and success, and
-per preset the seeds' mean with a 95 % t interval and mean log std (SB3's stages also keep their
-TensorBoard logs: approx-KL, clip fraction, explained variance, losses per update).
+per preset the seeds' mean with a 95 % t interval, mean log std and PPO's training statistics as
+SB3 logs them (approx-KL, clip fraction, explained variance, value loss: means over the piece's
+rollouts, from SB3's TensorBoard logs or the population's piece records; a population trained
+before its records kept them shows nan).
 """
 
 from __future__ import annotations
@@ -64,12 +66,32 @@ def log_std(stage: Path, k: int) -> float:
     return float(load_policy(path).policy.log_std.detach().mean())
 
 
+STATS = ("approx_kl", "clip_fraction", "explained_variance", "value_loss")  # as SB3 logs them under train/
+
+
+def training_stats(stage: Path, records: list[dict]) -> list[dict]:
+    """Each piece's PPO training statistics, means over its rollouts: a population's from its piece
+    records, SB3's from its TensorBoard logs (each scalar in the piece whose steps hold its step)."""
+    if backends.stage_backend(stage).name == "population":
+        return [{key: r.get("stats", {}).get(key, np.nan) for key in STATS} for r in records]
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    ends = [r["num_timesteps"] for r in records]
+    found = {key: [[] for _ in records] for key in STATS}
+    for events in sorted((stage / "tb").rglob("events.out.tfevents.*")):
+        log = EventAccumulator(str(events), size_guidance={"scalars": 0})
+        log.Reload()
+        for key in STATS:
+            for e in log.Scalars(f"train/{key}") if f"train/{key}" in log.Tags()["scalars"] else []:
+                found[key][min(np.searchsorted(ends, e.step), len(ends) - 1)].append(e.value)
+    return [{key: float(np.mean(found[key][k])) if found[key][k] else np.nan for key in STATS} for k in range(len(records))]
+
+
 def curve(task: str, stage: Path, seed: int, episodes: int) -> list[dict]:
-    """Each piece's steps, log std and its policy's evaluation (the pipeline's episodes of ``seed``)."""
+    """Each piece's steps, log std, training statistics and its policy's evaluation (the pipeline's episodes of ``seed``)."""
     records = read_json(stage / "pieces" / RECORD)
-    return [{"steps": r["num_timesteps"], "log_std": log_std(stage, k),
+    return [{"steps": r["num_timesteps"], "log_std": log_std(stage, k), **stats,
              **summarize(evaluate_policy(task, piece_policy(stage, k), episodes, seed=10_000 + seed))}
-            for k, r in enumerate(records)]
+            for k, (r, stats) in enumerate(zip(records, training_stats(stage, records)))]
 
 
 def interval(values: np.ndarray) -> str:
@@ -101,8 +123,9 @@ def main():
             rows = [curves[s][k] for s in args.seeds]
             returns, success = np.array([r["true_return"] for r in rows]), np.array([r["success"] for r in rows])
             seeds = ", ".join(f"{r['true_return']:.1f} / {r['success']:.2f}" for r in rows)
+            trained = ", ".join(f"{key} {np.mean([r[key] for r in rows]):.3g}" for key in STATS)
             print(f"  {name:18s} {point['steps']:>9d} steps: {seeds}; mean return {interval(returns)}, "
-                  f"success {success.mean():.2f}, log std {np.mean([r['log_std'] for r in rows]):.2f}", flush=True)
+                  f"success {success.mean():.2f}, log std {np.mean([r['log_std'] for r in rows]):.2f}; {trained}", flush=True)
         for seed, stage in by_seed.items():
             print(f"  {name:18s} seed {seed}: stage {stage.name}", flush=True)
 

@@ -97,8 +97,13 @@ def test_each_member_lands_as_its_own_policy_stage(landed):
         assert read_json(d / "config.json")["config"]["rl"] == {**rl.resolved().record(), "backend": "population"}
         metrics = read_json(d / "metrics.json")
         assert metrics["population"] == 2 and metrics["steps_per_second"] > 0 and metrics["curve"]
-        assert [p["num_timesteps"] for p in read_json(d / "pieces" / "pieces.json")] == [200, 400, 600]
+        pieces = read_json(d / "pieces" / "pieces.json")
+        assert [p["num_timesteps"] for p in pieces] == [200, 400, 600]
         assert not list((d / "pieces").glob("*.npz"))  # the stage keeps policies, not replay buffers
+        if rl.algo == "ppo":  # SB3's logged figures per piece (their values: test_population_ppo.py)
+            stats = [p["stats"] for p in pieces]
+            assert all(s["approx_kl"] > 0 and 0 <= s["clip_fraction"] <= 1 and s["grad_norm"] > 0 for s in stats)
+            assert stats[0]["log_std"] != stats[2]["log_std"]
     assert not list((root / "policies").glob(".*"))
     det, stochastic = load_stage_policy(dirs[1]).policy_fns(seed=0)
     obs = np.zeros((5, 10), np.float32)

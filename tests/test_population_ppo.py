@@ -12,7 +12,7 @@ from stable_baselines3.common.logger import configure
 from misreward.errors import MisrewardError
 from misreward.policy.algorithms import make_env
 from misreward.policy.population.common import Member
-from misreward.policy.population.ppo import GaussianActor, PPOSettings, Population, RolloutBuffer
+from misreward.policy.population.ppo import GaussianActor, PPOSettings, Population, RolloutBuffer, explained_variance, rollout_stats
 
 TINY = {"n_steps": 32, "batch_size": 16, "n_epochs": 2, "policy_kwargs": {"net_arch": [16, 16]}}
 
@@ -106,13 +106,23 @@ def test_updates_are_sb3s_updates_on_the_same_rollout(monkeypatch):
     monkeypatch.setattr(np.random, "permutation", lambda n: order)
     flat = buffer.flat(adv, returns)
     ours = torch.from_numpy((order % 24) * 2 + order // 24)
-    norms = []
+    norms, epochs = [], []
     for _ in range(3):
+        epochs.append([])
         for start in range(0, 48, 16):
-            pop.agent.update({k: v[:, ours[start:start + 16]] for k, v in flat.items()})
+            epochs[-1].append(pop.agent.update({k: v[:, ours[start:start + 16]] for k, v in flat.items()}))
             norms.append(float(torch.cat([p.grad.flatten() for p in pop.agent.parameters()]).norm()))
     model.train()
     assert min(norms) == pytest.approx(0.5, rel=1e-4)  # every step was clipped, to max_grad_norm
+    # the statistics a piece records are the ones SB3 logs for the rollout
+    logged, stats = model.logger.name_to_value, rollout_stats(epochs)
+    for ours_key, sb3_key, sign in [("approx_kl", "approx_kl", 1), ("clip_fraction", "clip_fraction", 1),
+                                    ("policy_loss", "policy_gradient_loss", 1), ("value_loss", "value_loss", 1),
+                                    ("entropy", "entropy_loss", -1)]:
+        assert float(stats[ours_key][0]) == pytest.approx(sign * logged[f"train/{sb3_key}"], rel=1e-4), ours_key
+    assert 0 < stats["clip_fraction"][0] < 1 and stats["approx_kl"][0] > 0  # some ratios clipped, some not
+    assert explained_variance(buffer.data["value"], returns)[0] == pytest.approx(logged["train/explained_variance"], rel=1e-5)
+    assert stats["grad_norm"][0] > 0.5  # the norms before clipping
     probe = rng.normal(size=(5, 10)).astype(np.float32)
     actor = GaussianActor(pop.agent.policy_record(0, pop.low, pop.high))
     assert np.allclose(actor.act(probe), model.policy.predict(probe, deterministic=True)[0], atol=1e-5)

@@ -105,14 +105,16 @@ class PopulationPPO(PopulationAgent):
         return action, self.log_prob(mean, action), self.value(obs)
 
     # -- one minibatch step of every member ------------------------------------------------------
-    def update(self, batch: dict[str, torch.Tensor]) -> None:
+    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """SB3's PPO minibatch step. Every loss is a sum over members of that member's mean loss,
-        so each member's gradient is its own; each member's norm is clipped on its own too."""
+        so each member's gradient is its own; each member's norm is clipped on its own too.
+        Returns each member's statistics of the step (``STATS``, (K,) each), as SB3 logs them."""
         s = self.settings
         advantages = batch["advantage"]
         if s.normalize_advantage and advantages.shape[1] > 1:  # per member, over its minibatch (unbiased std, as SB3)
             advantages = (advantages - advantages.mean(1, keepdim=True)) / (advantages.std(1, keepdim=True) + 1e-8)
-        ratio = torch.exp(self.log_prob(self.actor(batch["obs"]), batch["action"]) - batch["log_prob"])
+        log_ratio = self.log_prob(self.actor(batch["obs"]), batch["action"]) - batch["log_prob"]
+        ratio = torch.exp(log_ratio)
         surrogate = torch.min(advantages * ratio, advantages * ratio.clamp(1 - s.clip_range, 1 + s.clip_range))
         policy_loss = -surrogate.mean(1)
         value_loss = ((batch["return"] - self.value(batch["obs"])) ** 2).mean(1)
@@ -121,8 +123,12 @@ class PopulationPPO(PopulationAgent):
         opt = self.optimizers["policy"]
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        clip_grad_norm_per_member(list(self.parameters()), s.max_grad_norm)
+        grad_norm = clip_grad_norm_per_member(list(self.parameters()), s.max_grad_norm)
         opt.step()
+        with torch.no_grad():  # SB3's approx_kl ((r − 1) − log r) and clip_fraction, per member
+            return {"policy_loss": policy_loss.detach(), "value_loss": value_loss.detach(), "entropy": entropy.detach(),
+                    "approx_kl": ((ratio - 1) - log_ratio).mean(1), "grad_norm": grad_norm,
+                    "clip_fraction": ((ratio - 1).abs() > s.clip_range).float().mean(1)}
 
     def _parts(self):
         for prefix, module in (("actor", self.actor), ("critic", self.critic)):
@@ -167,6 +173,22 @@ class RolloutBuffer:
                 for k, v in d.items()}
 
 
+def rollout_stats(epochs: list[list[dict[str, torch.Tensor]]]) -> dict[str, np.ndarray]:
+    """A rollout's update statistics per member, as SB3 logs them: means over every update, but
+    approx-KL over the last epoch's only (SB3 resets its list each epoch)."""
+    steps = [x for epoch in epochs for x in epoch]
+    out = {key: torch.stack([x[key] for x in steps]).mean(0).numpy() for key in steps[0]}
+    out["approx_kl"] = torch.stack([x["approx_kl"] for x in epochs[-1]]).mean(0).numpy()
+    return out
+
+
+def explained_variance(values: np.ndarray, returns: np.ndarray) -> np.ndarray:
+    """SB3's ``explained_variance`` of a rollout's values for its returns, per member: (n_steps, K, n) -> (K,)."""
+    v, r = (np.swapaxes(x, 0, 1).reshape(x.shape[1], -1) for x in (values, returns))
+    var = r.var(1)
+    return np.where(var == 0, np.nan, 1 - (r - v).var(1) / np.where(var == 0, 1, var))
+
+
 def minibatches(flat: dict[str, torch.Tensor], rngs: Sequence[np.random.Generator], batch_size: int):
     """One epoch: each member's rollout in its own random order (from its own generator), cut into
     minibatches of ``batch_size`` (the last one shorter where it does not divide, as SB3's)."""
@@ -190,6 +212,7 @@ class Population:
     num_timesteps: int = 0  # env steps per member so far
     agent: PopulationPPO = field(init=False)
     buffer: RolloutBuffer | None = field(init=False, default=None)  # the last rollout
+    stats: list[dict[str, float]] = field(init=False, default_factory=list)  # each member's, over the last ``train``
 
     def __post_init__(self):
         self.obs_dim, self.low, self.high = box_space(self.task, "PPO")
@@ -209,6 +232,7 @@ class Population:
         envs = MemberEnvs(self.task, self.members, n, piece)
         buffer = self.buffer = RolloutBuffer(s.n_steps, k, n, self.obs_dim, act_dim)
         episode_start, end = np.ones((k, n), np.float32), self.num_timesteps + steps
+        rollouts = []  # each rollout's statistics: its updates' means, per member
         while self.num_timesteps < end:
             for t in range(s.n_steps):
                 obs = envs.obs
@@ -226,11 +250,14 @@ class Population:
                     progress(n)
             with torch.no_grad():
                 last_value = self.agent.value(torch.from_numpy(envs.obs)).numpy()
-            flat = buffer.flat(*buffer.advantages(last_value, episode_start, s.gamma, s.gae_lambda))
-            for _ in range(s.n_epochs):
-                for batch in minibatches(flat, rngs, s.batch_size):
-                    self.agent.update(batch)
+            adv, returns = buffer.advantages(last_value, episode_start, s.gamma, s.gae_lambda)
+            flat = buffer.flat(adv, returns)
+            epochs = [[self.agent.update(batch) for batch in minibatches(flat, rngs, s.batch_size)] for _ in range(s.n_epochs)]
+            rollouts.append(rollout_stats(epochs))
+            rollouts[-1]["explained_variance"] = explained_variance(buffer.data["value"], returns)
+            rollouts[-1]["log_std"] = self.agent.log_std.detach().mean(-1).numpy()
         envs.close()
+        self.stats = [{key: float(np.mean([r[key][i] for r in rollouts])) for key in rollouts[0]} for i in range(k)]
         return envs.episodes
 
     def member_state(self, i: int) -> dict:
