@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import torch
 from scipy import stats
 
@@ -110,6 +111,7 @@ def main():
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--steps", type=int, help="shorten every GT's training to this many steps (a smoke run)")
+    ap.add_argument("--csv", type=Path, help="also write every piece's row (preset, seed, steps, evaluation, statistics) here")
     ap.add_argument("--build-only", action="store_true", help="train (or resume) the policies, print nothing")
     args = ap.parse_args()
     print(f"machine: {machine()}", flush=True)
@@ -117,8 +119,10 @@ def main():
     if args.build_only:
         return
     print(f"{args.task} GT, deterministic policy after each piece, {args.episodes} episodes: true return / success", flush=True)
+    table = []
     for name, by_seed in stages.items():
         curves = {seed: curve(args.task, stage, seed, args.episodes) for seed, stage in by_seed.items()}
+        table += [{"preset": name, "seed": seed, "stage": by_seed[seed].name, **point} for seed, points in curves.items() for point in points]
         for k, point in enumerate(curves[args.seeds[0]]):
             rows = [curves[s][k] for s in args.seeds]
             returns, success = np.array([r["true_return"] for r in rows]), np.array([r["success"] for r in rows])
@@ -128,6 +132,8 @@ def main():
                   f"success {success.mean():.2f}, log std {np.mean([r['log_std'] for r in rows]):.2f}; {trained}", flush=True)
         for seed, stage in by_seed.items():
             print(f"  {name:18s} seed {seed}: stage {stage.name}", flush=True)
+    if args.csv:
+        pd.DataFrame(table).to_csv(args.csv, index=False, float_format="%.6g")
 
 
 if __name__ == "__main__":
