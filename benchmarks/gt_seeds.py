@@ -11,7 +11,8 @@ ROOT/stages through its graph and executor, so they are resumable piece by piece
 preset's expert). Only GT policies and their evaluations are built, never data, rewards or PREF.
 A preset whose backend trains populations trains its seeds as one population. Then every piece
 file of every policy is evaluated on `--episodes` episodes (seed 10,000 + seed, the pipeline's
-evaluation episodes) and the table printed: per piece, each seed's true return and success, and
+evaluation episodes) and the table printed (`--partial`: only the pieces finished so far, of
+policies still training or stopped, nothing trained): per piece, each seed's true return and success, and
 per preset the seeds' mean with a 95 % t interval, mean log std and PPO's training statistics as
 SB3 logs them (approx-KL, clip fraction, explained variance, value loss: means over the piece's
 rollouts, from SB3's TensorBoard logs or the population's piece records; a population trained
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,67 +34,87 @@ from scipy import stats
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
 
-from misreward.artifacts import read_json  # noqa: E402
+from misreward.artifacts import is_done  # noqa: E402
 from misreward.evaluation.policy_eval import evaluate_policy, summarize  # noqa: E402
 from misreward.pipeline.config import preset  # noqa: E402
-from misreward.pipeline.execute import InProcess, Pool, execute  # noqa: E402
+from misreward.pipeline.execute import InProcess, Pool, execute, policy_job  # noqa: E402
 from misreward.pipeline.graph import graph, upstream  # noqa: E402
 from misreward.policy import backends  # noqa: E402
 from misreward.policy.weights import load_policy  # noqa: E402
-from misreward.policy.pieces import RECORD, piece_file  # noqa: E402
+from misreward.policy.pieces import finished, piece_file  # noqa: E402
 
 
-def build(root: Path, name: str, task: str, seeds: tuple[int, ...], workers: int, steps: int | None) -> dict[int, Path]:
-    """The preset's GT policy stages of ``seeds`` (and their evaluations), built or reused; seed -> stage.
-    ``steps`` shortens the training (pieces of half of it)."""
+@dataclass
+class Trained:
+    """A GT policy's pieces so far: finished stage or still training (``--partial``)."""
+
+    stage: Path  # the stage directory (it exists only once finished)
+    backend: str
+    pieces: Path  # its pieces folder: the stage's pieces/ once finished, else .HASH.pieces beside it
+    tb: Path | None  # SB3's TensorBoard logs (in the stage, or in its build's temporary folder)
+
+    def records(self) -> list[dict]:
+        return finished(self.pieces, 10**9)
+
+    def policy(self, k: int):
+        """The deterministic policy piece ``k`` left, by its backend."""
+        return backends.get(self.backend).load(self.pieces.parent, f"{self.pieces.name}/{piece_file(self.pieces, k).name}")
+
+    def log_std(self, k: int) -> float:
+        """Piece ``k``'s Gaussian log std, mean over action dimensions (how much the policy still explores)."""
+        if self.backend == "population":
+            return float(torch.load(piece_file(self.pieces, k), weights_only=True)["policy"]["log_std"].mean())
+        return float(load_policy(piece_file(self.pieces, k)).policy.log_std.detach().mean())
+
+
+def gt_policies(root: Path, name: str, task: str, seeds: tuple[int, ...], workers: int, steps: int | None,
+                partial: bool) -> dict[int, Trained]:
+    """The preset's GT policies of ``seeds``: built or reused (with their evaluations), or with
+    ``partial`` as far as they got, nothing trained. ``steps`` shortens the training (pieces of half of it)."""
     short = {"rl.steps": steps, "rl.chunk_steps": steps // 2, "expert.steps": steps, "expert.chunk_steps": steps // 2} if steps else {}
     g = graph(preset(name, task=task, seeds=seeds, **short))
+    stages = root / "stages"
     branches = {b.seed: b for b in g.branches}  # one per seed and feature set: the GT is the same node
-    keys = [k for b in branches.values() for k in (b.gt, b.gt_eval)]
-    with Pool(workers) if workers > 1 else InProcess() as runner:
-        dirs = execute(upstream(g.nodes, keys), root / "stages", runner)
-    return {seed: dirs[b.gt] for seed, b in branches.items()}
-
-
-def piece_policy(stage: Path, k: int):
-    """The deterministic policy that piece ``k`` of a policy stage left, by its backend."""
-    return backends.load(stage, str(piece_file(stage / "pieces", k).relative_to(stage)))
-
-
-def log_std(stage: Path, k: int) -> float:
-    """Piece ``k``'s Gaussian log std, mean over action dimensions (how much the policy still explores)."""
-    path = piece_file(stage / "pieces", k)
-    if backends.stage_backend(stage).name == "population":
-        return float(torch.load(path, weights_only=True)["policy"]["log_std"].mean())
-    return float(load_policy(path).policy.log_std.detach().mean())
+    if not partial:
+        keys = [k for b in branches.values() for k in (b.gt, b.gt_eval)]
+        with Pool(workers) if workers > 1 else InProcess() as runner:
+            execute(upstream(g.nodes, keys), stages, runner)
+    out = {}
+    for seed, b in branches.items():
+        job = policy_job(g.nodes[b.gt], stages, {})
+        done = is_done(job.directory)
+        tb = job.directory / "tb" if done else next(iter(job.directory.parent.glob(f".{job.directory.name}.tmp-*/tb")), None)
+        out[seed] = Trained(job.directory, job.rl.backend, job.directory / "pieces" if done else job.pieces_dir, tb)
+    return out
 
 
 STATS = ("approx_kl", "clip_fraction", "explained_variance", "value_loss")  # as SB3 logs them under train/
 
 
-def training_stats(stage: Path, records: list[dict]) -> list[dict]:
+def training_stats(policy: Trained, records: list[dict]) -> list[dict]:
     """Each piece's PPO training statistics, means over its rollouts: a population's from its piece
     records, SB3's from its TensorBoard logs (each scalar in the piece whose steps hold its step)."""
-    if backends.stage_backend(stage).name == "population":
+    if policy.backend == "population":
         return [{key: r.get("stats", {}).get(key, np.nan) for key in STATS} for r in records]
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
     ends = [r["num_timesteps"] for r in records]
     found = {key: [[] for _ in records] for key in STATS}
-    for events in sorted((stage / "tb").rglob("events.out.tfevents.*")):
+    for events in sorted(policy.tb.rglob("events.out.tfevents.*")) if policy.tb else []:
         log = EventAccumulator(str(events), size_guidance={"scalars": 0})
         log.Reload()
         for key in STATS:
             for e in log.Scalars(f"train/{key}") if f"train/{key}" in log.Tags()["scalars"] else []:
-                found[key][min(np.searchsorted(ends, e.step), len(ends) - 1)].append(e.value)
+                if e.step <= ends[-1]:  # a piece still training logs past the last finished one
+                    found[key][int(np.searchsorted(ends, e.step))].append(e.value)
     return [{key: float(np.mean(found[key][k])) if found[key][k] else np.nan for key in STATS} for k in range(len(records))]
 
 
-def curve(task: str, stage: Path, seed: int, episodes: int) -> list[dict]:
-    """Each piece's steps, log std, training statistics and its policy's evaluation (the pipeline's episodes of ``seed``)."""
-    records = read_json(stage / "pieces" / RECORD)
-    return [{"steps": r["num_timesteps"], "log_std": log_std(stage, k), **stats,
-             **summarize(evaluate_policy(task, piece_policy(stage, k), episodes, seed=10_000 + seed))}
-            for k, (r, stats) in enumerate(zip(records, training_stats(stage, records)))]
+def curve(task: str, policy: Trained, seed: int, episodes: int) -> list[dict]:
+    """Each finished piece's steps, log std, training statistics and its policy's evaluation (the pipeline's episodes of ``seed``)."""
+    records = policy.records()
+    return [{"steps": r["num_timesteps"], "log_std": policy.log_std(k), **stats,
+             **summarize(evaluate_policy(task, policy.policy(k), episodes, seed=10_000 + seed))}
+            for k, (r, stats) in enumerate(zip(records, training_stats(policy, records)))]
 
 
 def interval(values: np.ndarray) -> str:
@@ -112,26 +134,31 @@ def main():
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--steps", type=int, help="shorten every GT's training to this many steps (a smoke run)")
     ap.add_argument("--csv", type=Path, help="also write every piece's row (preset, seed, steps, evaluation, statistics) here")
+    ap.add_argument("--partial", action="store_true",
+                    help="train nothing: evaluate the pieces each policy has finished so far (a run still training, or stopped)")
     ap.add_argument("--build-only", action="store_true", help="train (or resume) the policies, print nothing")
     args = ap.parse_args()
     print(f"machine: {machine()}", flush=True)
-    stages = {name: build(args.root, name, args.task, tuple(args.seeds), args.workers, args.steps) for name in args.presets}
+    trained = {name: gt_policies(args.root, name, args.task, tuple(args.seeds), args.workers, args.steps, args.partial)
+               for name in args.presets}
     if args.build_only:
         return
     print(f"{args.task} GT, deterministic policy after each piece, {args.episodes} episodes: true return / success", flush=True)
     table = []
-    for name, by_seed in stages.items():
-        curves = {seed: curve(args.task, stage, seed, args.episodes) for seed, stage in by_seed.items()}
-        table += [{"preset": name, "seed": seed, "stage": by_seed[seed].name, **point} for seed, points in curves.items() for point in points]
-        for k, point in enumerate(curves[args.seeds[0]]):
-            rows = [curves[s][k] for s in args.seeds]
-            returns, success = np.array([r["true_return"] for r in rows]), np.array([r["success"] for r in rows])
-            seeds = ", ".join(f"{r['true_return']:.1f} / {r['success']:.2f}" for r in rows)
-            trained = ", ".join(f"{key} {np.mean([r[key] for r in rows]):.3g}" for key in STATS)
-            print(f"  {name:18s} {point['steps']:>9d} steps: {seeds}; mean return {interval(returns)}, "
-                  f"success {success.mean():.2f}, log std {np.mean([r['log_std'] for r in rows]):.2f}; {trained}", flush=True)
-        for seed, stage in by_seed.items():
-            print(f"  {name:18s} seed {seed}: stage {stage.name}", flush=True)
+    for name, by_seed in trained.items():
+        curves = {seed: curve(args.task, policy, seed, args.episodes) for seed, policy in by_seed.items()}
+        table += [{"preset": name, "seed": seed, "stage": by_seed[seed].stage.name, "finished": is_done(by_seed[seed].stage),
+                   **point} for seed, points in curves.items() for point in points]
+        for k in range(max(map(len, curves.values()), default=0)):
+            rows = {s: c[k] for s, c in curves.items() if len(c) > k}  # --partial: the seeds that got this far
+            returns, success = np.array([r["true_return"] for r in rows.values()]), np.array([r["success"] for r in rows.values()])
+            seeds = ", ".join(f"seed {s} {r['true_return']:.1f} / {r['success']:.2f}" for s, r in rows.items())
+            figures = ", ".join(f"{key} {np.mean([r[key] for r in rows.values()]):.3g}" for key in STATS)
+            step = next(iter(rows.values()))["steps"]
+            print(f"  {name:18s} {step:>9d} steps: {seeds}; mean return {interval(returns)}, success {success.mean():.2f}, "
+                  f"log std {np.mean([r['log_std'] for r in rows.values()]):.2f}; {figures}", flush=True)
+        for seed, policy in by_seed.items():
+            print(f"  {name:18s} seed {seed}: stage {policy.stage.name}{'' if is_done(policy.stage) else ' (still training)'}", flush=True)
     if args.csv:
         pd.DataFrame(table).to_csv(args.csv, index=False, float_format="%.6g")
 

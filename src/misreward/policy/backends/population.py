@@ -63,8 +63,8 @@ class Population(Backend):
         return [job.directory for job in jobs]
 
     def load(self, policy_dir: Path, file: str = POLICY_FILE, deterministic: bool = True):
-        check(file == POLICY_FILE or Path(file).parent.name == "pieces",
-              f"population policy stages keep no checkpoints ({file}); only their final policy and pieces/")
+        check(file == POLICY_FILE or Path(file).name.startswith("piece_"),
+              f"population policy stages keep no checkpoints ({file}); only their final policy and pieces")
         actor = load_stage_policy(policy_dir, file)
 
         def act(obs):  # sampled with torch's global RNG, as SB3's; one observation gets one action
