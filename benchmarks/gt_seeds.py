@@ -94,7 +94,7 @@ STATS = ("approx_kl", "clip_fraction", "explained_variance", "value_loss")  # as
 def training_stats(policy: Trained, records: list[dict]) -> list[dict]:
     """Each piece's PPO training statistics, means over its rollouts: a population's from its piece
     records, SB3's from its TensorBoard logs (each scalar in the piece whose steps hold its step)."""
-    if policy.backend == "population":
+    if policy.backend == "population" or not records:
         return [{key: r.get("stats", {}).get(key, np.nan) for key in STATS} for r in records]
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
     ends = [r["num_timesteps"] for r in records]
