@@ -115,7 +115,7 @@ class _Pieces:
         population = self.population
         first = population.num_timesteps
         episodes = population.train(steps, piece=k, progress=self.bar.update)
-        stats = getattr(population, "stats", None) or [{}] * len(self.jobs)  # PPO's, per member: SB3's logged figures
+        stats = population.stats or [{}] * len(self.jobs)  # per member, SB3's logged figures (PPO records them)
         return [{"num_timesteps": population.num_timesteps, "population": len(self.jobs),
                  "curve": _curve(episodes[i], first, population.num_timesteps), **({"stats": stats[i]} if stats[i] else {})}
                 for i in range(len(self.jobs))]

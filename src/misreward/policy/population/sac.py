@@ -177,6 +177,7 @@ class Population:
     num_timesteps: int = 0  # env steps per member so far
     agent: PopulationSAC = field(init=False)
     buffer: ReplayBuffer = field(init=False)
+    stats: list[dict[str, float]] = field(init=False, default_factory=list)  # none recorded yet (PPO's: its ``stats``)
 
     def __post_init__(self):
         self.obs_dim, self.low, self.high = box_space(self.task, "SAC")
