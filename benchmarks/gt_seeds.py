@@ -17,6 +17,12 @@ per preset the seeds' mean with a 95 % t interval, mean log std and PPO's traini
 SB3 logs them (approx-KL, clip fraction, explained variance, value loss: means over the piece's
 rollouts, from SB3's TensorBoard logs or the population's piece records; a population trained
 before its records kept them shows nan).
+
+`--one-piece` trains an SB3 preset's GT in one piece instead (as commits before `chunk_steps`
+did), saving its policy at every piece boundary (SB3 checkpoints) and evaluating those as pieces:
+it separates what training in pieces does (each SB3 piece reseeds its envs and torch with the same
+seed) from the seed and the machine. Its stages are `ROOT/stages/one_piece_policies/` (atomic,
+reused), not the pipeline's.
 """
 
 from __future__ import annotations
@@ -34,12 +40,15 @@ from scipy import stats
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
 
-from misreward.artifacts import is_done  # noqa: E402
+from misreward.errors import check  # noqa: E402
+from misreward.artifacts import is_done, read_json, run_stage, write_json  # noqa: E402
 from misreward.evaluation.policy_eval import evaluate_policy, summarize  # noqa: E402
 from misreward.pipeline.config import preset  # noqa: E402
 from misreward.pipeline.execute import InProcess, Pool, execute, policy_job  # noqa: E402
 from misreward.pipeline.graph import graph, upstream  # noqa: E402
 from misreward.policy import backends  # noqa: E402
+from misreward.policy.algorithms import train_policy  # noqa: E402
+from misreward.policy.config import RLConfig  # noqa: E402
 from misreward.policy.weights import load_policy  # noqa: E402
 from misreward.policy.pieces import finished, piece_file  # noqa: E402
 
@@ -53,18 +62,25 @@ class Trained:
     pieces: Path  # its pieces folder: the stage's pieces/ once finished, else .HASH.pieces beside it
     tb: Path | None  # SB3's TensorBoard logs (in the stage, or in its build's temporary folder)
 
+    one_piece: bool = False  # pieces is an SB3 run's checkpoints/ folder (``--one-piece``)
+
     def records(self) -> list[dict]:
+        if self.one_piece:  # the checkpoint before any update is not a piece
+            return [{"num_timesteps": c["step"]} for c in read_json(self.stage / "checkpoints.json")[1:]]
         return finished(self.pieces, 10**9)
+
+    def file(self, k: int) -> Path:
+        return self.stage / read_json(self.stage / "checkpoints.json")[k + 1]["file"] if self.one_piece else piece_file(self.pieces, k)
 
     def policy(self, k: int):
         """The deterministic policy piece ``k`` left, by its backend."""
-        return backends.get(self.backend).load(self.pieces.parent, f"{self.pieces.name}/{piece_file(self.pieces, k).name}")
+        return backends.get(self.backend).load(self.file(k).parent.parent, f"{self.file(k).parent.name}/{self.file(k).name}")
 
     def log_std(self, k: int) -> float:
         """Piece ``k``'s Gaussian log std, mean over action dimensions (how much the policy still explores)."""
         if self.backend == "population":
-            return float(torch.load(piece_file(self.pieces, k), weights_only=True)["policy"]["log_std"].mean())
-        return float(load_policy(piece_file(self.pieces, k)).policy.log_std.detach().mean())
+            return float(torch.load(self.file(k), weights_only=True)["policy"]["log_std"].mean())
+        return float(load_policy(self.file(k)).policy.log_std.detach().mean())
 
 
 def gt_policies(root: Path, name: str, task: str, seeds: tuple[int, ...], workers: int, steps: int | None,
@@ -85,6 +101,23 @@ def gt_policies(root: Path, name: str, task: str, seeds: tuple[int, ...], worker
         done = is_done(job.directory)
         tb = job.directory / "tb" if done else next(iter(job.directory.parent.glob(f".{job.directory.name}.tmp-*/tb")), None)
         out[seed] = Trained(job.directory, job.rl.backend, job.directory / "pieces" if done else job.pieces_dir, tb)
+    return out
+
+
+def one_piece_policies(root: Path, name: str, task: str, seeds: tuple[int, ...], steps: int | None) -> dict[int, Trained]:
+    """The SB3 preset's GT policies trained in one piece each, saved at every piece boundary of the
+    preset's ``chunk_steps`` (one after another, in this process)."""
+    cfg = preset(name, task=task, seeds=seeds, **({"rl.steps": steps, "rl.chunk_steps": steps // 2} if steps else {}))
+    check(cfg.rl.backend == "sb3", f"--one-piece trains SB3 in one piece; preset {name} trains with {cfg.rl.backend}")
+    rl = cfg.rl.resolved()
+    one = RLConfig(rl.algo, rl.steps, rl.n_envs, rl.kwargs)
+    out = {}
+    for seed in seeds:
+        def build(d: Path, seed=seed) -> None:
+            _, info = train_policy(task, one, seed, d, checkpoints=len(rl.pieces()) + 1, desc=f"{name} seed {seed}, one piece")
+            write_json(d / "checkpoints.json", info["checkpoints"])
+        stage = run_stage(root / "stages", "one_piece_policies", {"task": task, "rl": one, "seed": seed, "pieces": rl.pieces()}, build)
+        out[seed] = Trained(stage, "sb3", stage / "checkpoints", stage / "tb", one_piece=True)
     return out
 
 
@@ -137,9 +170,13 @@ def main():
     ap.add_argument("--partial", action="store_true",
                     help="train nothing: evaluate the pieces each policy has finished so far (a run still training, or stopped)")
     ap.add_argument("--build-only", action="store_true", help="train (or resume) the policies, print nothing")
+    ap.add_argument("--one-piece", action="store_true",
+                    help="SB3 presets only: train each GT in one piece, saved at every piece boundary, instead of in pieces")
     args = ap.parse_args()
     print(f"machine: {machine()}", flush=True)
-    trained = {name: gt_policies(args.root, name, args.task, tuple(args.seeds), args.workers, args.steps, args.partial)
+    trained = {(f"{name} one piece" if args.one_piece else name):
+               one_piece_policies(args.root, name, args.task, tuple(args.seeds), args.steps) if args.one_piece else
+               gt_policies(args.root, name, args.task, tuple(args.seeds), args.workers, args.steps, args.partial)
                for name in args.presets}
     if args.build_only:
         return
