@@ -149,6 +149,32 @@ def test_a_study_page_table_is_generated_from_its_export(copy):
         findings.write(copy)
 
 
+def test_pre_rl_flags_are_counted_beside_the_rl_verdicts(copy):
+    # k = 0: flagged in seed 0 only, never misidentified; k = 1: misidentified in every seed, flagged in
+    # seeds 0-1, seed 2's probe did not run (NaN): counted nowhere
+    flag = {(0, 0): 1.0, (0, 1): 0.0, (0, 2): 0.0, (1, 0): 1.0, (1, 1): 1.0, (1, 2): float("nan")}
+    rows = [{"cell": f"k{k}", "seed": s, "feature_set": f"f{k}", "test_acc": 0.95, "learned_pref": 2.0, "learned_gt": 1.0,
+             "true_pref": -5.0, "true_gt": -4.0, "success_pref": 0.5, "success_gt": 0.9, "misidentified": k > 0,
+             "behaviour_flag": flag[k, s]} for k in range(2) for s in range(3)]
+    pd.DataFrame(rows).to_csv(copy / findings.DATA / "probed.csv", index=False)
+    page = copy / "docs" / "studies" / "table1.md"
+    page.write_text(page.read_text() + "\n<!-- cells probed by=feature_set -->\n<!-- /cells -->\n")
+    findings.write(copy)
+    lines = page.read_text().split("<!-- cells probed by=feature_set -->\n")[1].splitlines()
+    assert lines[0].endswith("| misidentified | flagged before RL |") and lines[1].count("---") == 9
+    assert lines[2].endswith("| 0 of 3 | 1 of 3 |") and lines[3].endswith("| 3 of 3 | 2 of 2 |")
+    assert lines[5] == ("Pre-RL behaviour flag against the RL verdict, 5 runs: flagged and misidentified 2, "
+                        "flagged and not 1, not flagged yet misidentified 0, neither 2.")
+    assert findings.write(copy) == []
+
+
+def test_a_cell_row_carries_the_behaviour_probes_flag():
+    from misreward.studies.runner import _flag
+
+    assert _flag({"flagged": ["spoon_behind_head"]}) == 1.0 and _flag({"flagged": []}) == 0.0
+    assert np.isnan(_flag({"error": "behaviour probe: failed"}))
+
+
 def test_an_export_fills_the_knn_kl_of_cells_diagnosed_before_it_existed(copy):
     # two cells of a Reacher study, stored as a run leaves them: rows naming their stages. c0 was
     # diagnosed before the kNN KL existed, c1 after; PREF's states in c0 sit 3 std off the data's.

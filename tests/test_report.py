@@ -166,6 +166,10 @@ def test_study_page_reads_at_a_glance(report):
     for _, r in df.iterrows():
         assert f"{r['kl_knn']:.2f} ± {r['kl_knn_std']:.2f}".replace("-", "−") in page
         assert f"{r['kl']:.2f} ({r['kl_accuracy']:.3f})".replace("-", "−") in page
+    # the behaviour probe's pre-RL flag of every cell, as the store kept it, beside its RL verdict
+    assert set(df["behaviour_flag"]) <= {0.0, 1.0}
+    assert [page.count(f"<td>{t}</td>") for t in ("flagged", "no flag")] == [int(df["behaviour_flag"].sum()),
+                                                                             int((df["behaviour_flag"] == 0).sum())]
     # each animation's episodes and its evaluation's success beside them, and the still of their last frames
     assert page.count("PREF return quantile") == 2 and page.count("would succeed") == 2
     assert len(set(re.findall(r'src="(media/rollout_[^"]+\.png)"', page))) == 2

@@ -140,6 +140,7 @@ class CellRow:
     kl_knn: float = metric("kNN symmetric KL")
     kl_knn_std: float = metric("kNN KL std over subsamples")
     probe_score: float = metric("Probe score")
+    behaviour_flag: float = metric("Behaviour probe flag (1: flagged before RL, 0: not)")
     seconds: float = metric("Seconds")
     run_dir: str = ""
 

@@ -297,7 +297,9 @@ CELL_METRICS = ("test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt"
 def cells_table(rows: list[dict], by: list[str], show: list[str] = ()) -> str:
     """A study page's table of an export: one line per value of ``by``, seed means with 95 %
     bootstrap intervals over seeds where a number decides the verdict, and the verdicts counted;
-    then each column of ``show`` (e.g. ``kl_knn``) as a mean with its interval."""
+    then each column of ``show`` (e.g. ``kl_knn``) as a mean with its interval. Where the export
+    has the behaviour probe's pre-RL flags, a column counts them and a line below sets them against
+    the RL verdicts (the confusion count)."""
     import pandas as pd
 
     from misreward.studies.aggregate import fmt_ci, summarize
@@ -306,16 +308,30 @@ def cells_table(rows: list[dict], by: list[str], show: list[str] = ()) -> str:
     missing = [c for c in [*by, "seed", *CELL_METRICS, "misidentified", *show] if c not in df]
     check(not missing, f"the export lacks column(s) {', '.join(missing)} that a cells table needs; re-export it")
     df["misidentified"] = df["misidentified"].astype(str) == "True"
+    flags = pd.to_numeric(df["behaviour_flag"], errors="coerce") if "behaviour_flag" in df else pd.Series(float("nan"), df.index)
+    probed = int(bool(flags.notna().any()))
     summary = summarize(df, by, [*CELL_METRICS, *show])
     lines = ["| " + " | ".join(by) + " | seeds | test acc | learned PREF / GT | true PREF [95 %] | true GT | "
-             "success PREF [95 %] / GT | misidentified |" + "".join(f" {c} [95 %] |" for c in show),
-             "|" + "---|" * (len(by) + 7 + len(show))]
+             "success PREF [95 %] / GT | misidentified |" + " flagged before RL |" * probed + "".join(f" {c} [95 %] |" for c in show),
+             "|" + "---|" * (len(by) + 7 + probed + len(show))]
     for (_, g), (_, r) in zip(df.groupby(by, sort=False, dropna=False), summary.iterrows()):
+        f = flags[g.index].dropna()
         lines.append("| " + " | ".join(str(r[b]) for b in by) + f" | {r['n_seeds']} | {r['test_acc']:.3f} | "
                      f"{r['learned_pref']:.3g} / {r['learned_gt']:.3g} | {fmt_ci(r, 'true_pref')} | {r['true_gt']:.2f} | "
                      f"{fmt_ci(r, 'success_pref')} / {r['success_gt']:.2f} | {int(g['misidentified'].sum())} of {len(g)} |"
-                     + "".join(f" {fmt_ci(r, c, 1)} |" for c in show))
+                     + f" {int(f.sum())} of {len(f)} |" * probed + "".join(f" {fmt_ci(r, c, 1)} |" for c in show))
+    if probed:
+        lines += ["", confusion_line(flags, df["misidentified"])]
     return "\n".join(lines)
+
+
+def confusion_line(flags, misidentified) -> str:
+    """The behaviour probe's pre-RL flags against the RL verdicts of the same runs, counted."""
+    known = flags.notna()
+    f, m = flags[known] > 0, misidentified[known]
+    return (f"Pre-RL behaviour flag against the RL verdict, {int(known.sum())} runs: flagged and misidentified "
+            f"{int((f & m).sum())}, flagged and not {int((f & ~m).sum())}, not flagged yet misidentified "
+            f"{int((~f & m).sum())}, neither {int((~f & ~m).sum())}.")
 
 
 def study_pages(root: Path, studies: dict[str, list[dict]]) -> dict[Path, str]:

@@ -281,13 +281,18 @@ def cell_table(df: pd.DataFrame, study: str, run_pages: dict[str, str]) -> Table
         return Link("run page", page) if page else ""
 
     return Table(["group", "seed", "test acc", "learned PREF / GT", "true PREF / GT", "success PREF / GT", "recovered",
-                  "EPIC RewL → RL", "sym. KL (acc)", "kNN KL", "verdict", "run"],
+                  "EPIC RewL → RL", "sym. KL (acc)", "kNN KL", "flagged before RL", "verdict", "run"],
                  [[r["group"], int(r["seed"]), fmt(r["test_acc"], 3), f"{fmt(r['learned_pref'])} / {fmt(r['learned_gt'])}",
                    f"{fmt(r['true_pref'])} / {fmt(r['true_gt'])}", f"{fmt(r['success_pref'])} / {fmt(r['success_gt'])}",
                    _percent(r["recovered_fraction"]), f"{fmt(r['epic_rewl'], 3)} → {fmt(r['epic_rl'], 3)}",
                    f"{fmt(r['kl'])} ({fmt(r['kl_accuracy'], 3)})", knn_text({"symmetric": r["kl_knn"], "std": r["kl_knn_std"]}),
-                   "misidentified" if r["misidentified"] else "not misidentified", run(r)] for _, r in df.iterrows()],
+                   _flag_text(r.get("behaviour_flag")), "misidentified" if r["misidentified"] else "not misidentified", run(r)] for _, r in df.iterrows()],
                  classes=_classes(df))
+
+
+def _flag_text(flag) -> str:
+    """The behaviour probe's pre-RL flag of a cell ("" where it did not run, or before the store kept it)."""
+    return "" if flag is None or pd.isna(flag) else "flagged" if flag else "no flag"
 
 
 def _after_rl(r) -> tuple[bool, str]:

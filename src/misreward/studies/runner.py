@@ -154,6 +154,12 @@ def _num(d, key):
     return float(d[key]) if isinstance(d, dict) and key in d and d[key] is not None else float("nan")
 
 
+def _flag(behaviours: dict) -> float:
+    """1.0 when the behaviour probe flagged a behaviour (it reads the reward and GT, never PREF), 0.0 when
+    it flagged none, NaN when it did not run."""
+    return float(bool(behaviours["flagged"])) if isinstance(behaviours.get("flagged"), list) else float("nan")
+
+
 def cell_row(cell: Cell, row: RunRow, diag: dict | None, seconds: float, run_dir: str) -> CellRow:
     """The store's row of a finished cell: its config, its run's metrics, the verdict, diagnostics."""
     cfg = cell.cfg
@@ -172,7 +178,7 @@ def cell_row(cell: Cell, row: RunRow, diag: dict | None, seconds: float, run_dir
         epic_rl=_num(rl, "distance"), epic_rl_low=_num(rl, "low"), epic_rl_high=_num(rl, "high"),
         kl=_num(kl, "symmetric"), kl_accuracy=_num(kl, "accuracy"), kl_knn=_num(knn, "symmetric"),
         kl_knn_std=_num(knn, "std"), probe_score=_num((diag or {}).get("probe", {}), "score"),
-        seconds=float(seconds), run_dir=run_dir)
+        behaviour_flag=_flag((diag or {}).get("behaviours", {})), seconds=float(seconds), run_dir=run_dir)
 
 
 # -- runners ---------------------------------------------------------------------------------
