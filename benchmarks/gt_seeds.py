@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
 
 from misreward.errors import check  # noqa: E402
-from misreward.artifacts import is_done, read_json, run_stage, write_json  # noqa: E402
+from misreward.artifacts import is_done, run_stage, stage_dir  # noqa: E402
 from misreward.evaluation.policy_eval import evaluate_policy, summarize  # noqa: E402
 from misreward.pipeline.config import preset  # noqa: E402
 from misreward.pipeline.execute import InProcess, Pool, execute, policy_job  # noqa: E402
@@ -59,18 +59,22 @@ class Trained:
 
     stage: Path  # the stage directory (it exists only once finished)
     backend: str
-    pieces: Path  # its pieces folder: the stage's pieces/ once finished, else .HASH.pieces beside it
+    pieces: Path | None  # its pieces folder: the stage's pieces/ once finished, else .HASH.pieces beside it
     tb: Path | None  # SB3's TensorBoard logs (in the stage, or in its build's temporary folder)
 
     one_piece: bool = False  # pieces is an SB3 run's checkpoints/ folder (``--one-piece``)
 
+    def checkpoints(self) -> list[Path]:
+        """A one-piece run's snapshots so far (``step_NNNNNNNNN.pt``), the one before any update left out."""
+        return sorted(self.pieces.glob("step_*.pt"))[1:] if self.pieces else []
+
     def records(self) -> list[dict]:
-        if self.one_piece:  # the checkpoint before any update is not a piece
-            return [{"num_timesteps": c["step"]} for c in read_json(self.stage / "checkpoints.json")[1:]]
+        if self.one_piece:
+            return [{"num_timesteps": int(f.stem.split("_")[1])} for f in self.checkpoints()]
         return finished(self.pieces, 10**9)
 
     def file(self, k: int) -> Path:
-        return self.stage / read_json(self.stage / "checkpoints.json")[k + 1]["file"] if self.one_piece else piece_file(self.pieces, k)
+        return self.checkpoints()[k] if self.one_piece else piece_file(self.pieces, k)
 
     def policy(self, k: int):
         """The deterministic policy piece ``k`` left, by its backend."""
@@ -104,20 +108,25 @@ def gt_policies(root: Path, name: str, task: str, seeds: tuple[int, ...], worker
     return out
 
 
-def one_piece_policies(root: Path, name: str, task: str, seeds: tuple[int, ...], steps: int | None) -> dict[int, Trained]:
+def one_piece_policies(root: Path, name: str, task: str, seeds: tuple[int, ...], steps: int | None,
+                       partial: bool) -> dict[int, Trained]:
     """The SB3 preset's GT policies trained in one piece each, saved at every piece boundary of the
-    preset's ``chunk_steps`` (one after another, in this process)."""
+    preset's ``chunk_steps`` (one after another, in this process); with ``partial``, the snapshots
+    saved so far, nothing trained."""
     cfg = preset(name, task=task, seeds=seeds, **({"rl.steps": steps, "rl.chunk_steps": steps // 2} if steps else {}))
     check(cfg.rl.backend == "sb3", f"--one-piece trains SB3 in one piece; preset {name} trains with {cfg.rl.backend}")
     rl = cfg.rl.resolved()
     one = RLConfig(rl.algo, rl.steps, rl.n_envs, rl.kwargs)
     out = {}
     for seed in seeds:
-        def build(d: Path, seed=seed) -> None:
-            _, info = train_policy(task, one, seed, d, checkpoints=len(rl.pieces()) + 1, desc=f"{name} seed {seed}, one piece")
-            write_json(d / "checkpoints.json", info["checkpoints"])
-        stage = run_stage(root / "stages", "one_piece_policies", {"task": task, "rl": one, "seed": seed, "pieces": rl.pieces()}, build)
-        out[seed] = Trained(stage, "sb3", stage / "checkpoints", stage / "tb", one_piece=True)
+        config = {"task": task, "rl": one, "seed": seed, "pieces": rl.pieces()}
+        stage = stage_dir(root / "stages", "one_piece_policies", config)
+        if not partial:
+            train = lambda d, seed=seed: train_policy(task, one, seed, d, checkpoints=len(rl.pieces()) + 1,  # noqa: E731
+                                                      desc=f"{name} seed {seed}, one piece")
+            run_stage(root / "stages", "one_piece_policies", config, train)
+        where = stage if is_done(stage) else next(iter(stage.parent.glob(f".{stage.name}.tmp-*")), None)
+        out[seed] = Trained(stage, "sb3", where / "checkpoints" if where else None, where / "tb" if where else None, one_piece=True)
     return out
 
 
@@ -175,7 +184,7 @@ def main():
     args = ap.parse_args()
     print(f"machine: {machine()}", flush=True)
     trained = {(f"{name} one piece" if args.one_piece else name):
-               one_piece_policies(args.root, name, args.task, tuple(args.seeds), args.steps) if args.one_piece else
+               one_piece_policies(args.root, name, args.task, tuple(args.seeds), args.steps, args.partial) if args.one_piece else
                gt_policies(args.root, name, args.task, tuple(args.seeds), args.workers, args.steps, args.partial)
                for name in args.presets}
     if args.build_only:
