@@ -23,6 +23,10 @@ did), saving its policy at every piece boundary (SB3 checkpoints) and evaluating
 it separates what training in pieces does (each SB3 piece reseeds its envs and torch with the same
 seed) from the seed and the machine. Its stages are `ROOT/stages/one_piece_policies/` (atomic,
 reused), not the pipeline's.
+
+`--from-csv A.csv B.csv` trains and evaluates nothing: it prints the same table from rows `--csv`
+wrote, several runs' files as one (a later file's row of a preset, seed and step replaces an
+earlier one's), so a table of seeds trained on different days comes from committed data.
 """
 
 from __future__ import annotations
@@ -159,16 +163,47 @@ def curve(task: str, policy: Trained, seed: int, episodes: int) -> list[dict]:
             for k, (r, stats) in enumerate(zip(records, training_stats(policy, records)))]
 
 
+def bounds(values: np.ndarray) -> tuple[float, float]:
+    """The 95 % t interval of the mean of ``values`` (two or more)."""
+    half = stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
+    return values.mean() - half, values.mean() + half
+
+
 def interval(values: np.ndarray) -> str:
     if len(values) < 2:
         return f"{values.mean():.1f}"
-    half = stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
-    return f"{values.mean():.1f} [{values.mean() - half:.1f}, {values.mean() + half:.1f}]"
+    low, high = bounds(values)
+    return f"{values.mean():.1f} [{low:.1f}, {high:.1f}]"
+
+
+def print_table(task: str, table: pd.DataFrame, episodes: str) -> None:
+    """Per preset and piece, each seed's true return / success and the seeds' mean with its 95 % t
+    interval; then, at the last piece two or more seeds of each of two presets reached, whether each
+    preset's mean lies inside the other's interval (the test the population's Itch expert has to pass)."""
+    print(f"{task} GT, deterministic policy after each piece, {episodes}: true return / success", flush=True)
+    last = {}
+    for name, rows in table.groupby("preset", sort=False):
+        by_piece = rows.sort_values(["seed", "steps"]).groupby("seed").cumcount()
+        for k, piece in rows.groupby(by_piece):
+            seeds = ", ".join(f"seed {r.seed} {r.true_return:.1f} / {r.success:.2f}" for r in piece.itertuples())
+            figures = ", ".join(f"{key} {piece[key].mean():.3g}" for key in STATS)
+            print(f"  {name:18s} {int(piece.steps.iloc[0]):>9d} steps: {seeds}; mean return {interval(piece.true_return.to_numpy())}, "
+                  f"success {piece.success.mean():.2f}, log std {piece.log_std.mean():.2f}; {figures}", flush=True)
+            last[name] = (k, piece)
+        for seed, r in rows.groupby("seed").last().iterrows():
+            print(f"  {name:18s} seed {seed}: stage {r.stage}{'' if r.finished else ' (still training)'}", flush=True)
+    for a, b in ((a, b) for a in last for b in last if a != b):
+        (ka, pa), (kb, pb) = last[a], last[b]
+        if ka == kb and len(pa) > 1 and len(pb) > 1:
+            low, high = bounds(pb.true_return.to_numpy())
+            mean = pa.true_return.mean()
+            print(f"  {a} mean {mean:.1f} over {len(pa)} seeds is {'inside' if low <= mean <= high else 'outside'} "
+                  f"{b}'s 95 % interval [{low:.1f}, {high:.1f}] at piece {ka + 1}", flush=True)
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("root", type=Path)
+    ap.add_argument("root", type=Path, nargs="?", help="the results root (not with --from-csv)")
     ap.add_argument("--task", default="itch_scratching")
     ap.add_argument("--presets", nargs="+", default=["paper-sb3", "paper-population"])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -181,30 +216,26 @@ def main():
     ap.add_argument("--build-only", action="store_true", help="train (or resume) the policies, print nothing")
     ap.add_argument("--one-piece", action="store_true",
                     help="SB3 presets only: train each GT in one piece, saved at every piece boundary, instead of in pieces")
+    ap.add_argument("--from-csv", type=Path, nargs="+",
+                    help="train and evaluate nothing: print the table from rows --csv wrote (several files: one table)")
     args = ap.parse_args()
     print(f"machine: {machine()}", flush=True)
+    if args.from_csv:
+        rows = pd.concat([pd.read_csv(f) for f in args.from_csv])  # a later file's row replaces an earlier one's
+        print_table(args.task, rows.drop_duplicates(["preset", "seed", "steps"], keep="last"), "the files' episodes")
+        return
+    if args.root is None:
+        ap.error("give a results root (ROOT) to train or evaluate in; only --from-csv needs none")
     trained = {(f"{name} one piece" if args.one_piece else name):
                one_piece_policies(args.root, name, args.task, tuple(args.seeds), args.steps, args.partial) if args.one_piece else
                gt_policies(args.root, name, args.task, tuple(args.seeds), args.workers, args.steps, args.partial)
                for name in args.presets}
     if args.build_only:
         return
-    print(f"{args.task} GT, deterministic policy after each piece, {args.episodes} episodes: true return / success", flush=True)
-    table = []
-    for name, by_seed in trained.items():
-        curves = {seed: curve(args.task, policy, seed, args.episodes) for seed, policy in by_seed.items()}
-        table += [{"preset": name, "seed": seed, "stage": by_seed[seed].stage.name, "finished": is_done(by_seed[seed].stage),
-                   **point} for seed, points in curves.items() for point in points]
-        for k in range(max(map(len, curves.values()), default=0)):
-            rows = {s: c[k] for s, c in curves.items() if len(c) > k}  # --partial: the seeds that got this far
-            returns, success = np.array([r["true_return"] for r in rows.values()]), np.array([r["success"] for r in rows.values()])
-            seeds = ", ".join(f"seed {s} {r['true_return']:.1f} / {r['success']:.2f}" for s, r in rows.items())
-            figures = ", ".join(f"{key} {np.mean([r[key] for r in rows.values()]):.3g}" for key in STATS)
-            step = next(iter(rows.values()))["steps"]
-            print(f"  {name:18s} {step:>9d} steps: {seeds}; mean return {interval(returns)}, success {success.mean():.2f}, "
-                  f"log std {np.mean([r['log_std'] for r in rows.values()]):.2f}; {figures}", flush=True)
-        for seed, policy in by_seed.items():
-            print(f"  {name:18s} seed {seed}: stage {policy.stage.name}{'' if is_done(policy.stage) else ' (still training)'}", flush=True)
+    table = [{"preset": name, "seed": seed, "stage": policy.stage.name, "finished": is_done(policy.stage), **point}
+             for name, by_seed in trained.items() for seed, policy in by_seed.items()
+             for point in curve(args.task, policy, seed, args.episodes)]
+    print_table(args.task, pd.DataFrame(table), f"{args.episodes} episodes")
     if args.csv:
         pd.DataFrame(table).to_csv(args.csv, index=False, float_format="%.6g")
 
