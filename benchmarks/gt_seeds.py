@@ -18,10 +18,10 @@ SB3 logs them (approx-KL, clip fraction, explained variance, value loss: means o
 rollouts, from SB3's TensorBoard logs or the population's piece records; a population trained
 before its records kept them shows nan).
 
-`--one-piece` trains an SB3 preset's GT in one piece instead (as commits before `chunk_steps`
-did), saving its policy at every piece boundary (SB3 checkpoints) and evaluating those as pieces:
-it separates what training in pieces does (each SB3 piece reseeds its envs and torch with the same
-seed) from the seed and the machine. Its stages are `ROOT/stages/one_piece_policies/` (atomic,
+`--one-piece` trains an SB3 preset's GT in one piece instead (as `train_policy` does without
+`chunk_steps`), saving its policy at every piece boundary (SB3 checkpoints) and evaluating those as
+pieces: it separates what training in pieces does (each SB3 piece reseeds its envs and torch with
+the same seed) from the seed and the machine. Its stages are `ROOT/stages/one_piece_policies/` (atomic,
 reused), not the pipeline's.
 
 `--from-csv A.csv B.csv` trains and evaluates nothing: it prints the same table from rows `--csv`
