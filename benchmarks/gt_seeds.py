@@ -181,9 +181,13 @@ def print_table(task: str, table: pd.DataFrame, episodes: str) -> None:
     interval; then, at the last piece two or more seeds of each of two presets reached, whether each
     preset's mean lies inside the other's interval (the test the population's Itch expert has to pass)."""
     print(f"{task} GT, deterministic policy after each piece, {episodes}: true return / success", flush=True)
+    if table.empty:
+        print("  no piece finished yet", flush=True)
+        return
     last = {}
     for name, rows in table.groupby("preset", sort=False):
-        by_piece = rows.sort_values(["seed", "steps"]).groupby("seed").cumcount()
+        rows = rows.sort_values(["seed", "steps"]).reset_index(drop=True)
+        by_piece = rows.groupby("seed").cumcount()
         for k, piece in rows.groupby(by_piece):
             seeds = ", ".join(f"seed {r.seed} {r.true_return:.1f} / {r.success:.2f}" for r in piece.itertuples())
             figures = ", ".join(f"{key} {piece[key].mean():.3g}" for key in STATS)
@@ -221,7 +225,7 @@ def main():
     args = ap.parse_args()
     print(f"machine: {machine()}", flush=True)
     if args.from_csv:
-        rows = pd.concat([pd.read_csv(f) for f in args.from_csv])  # a later file's row replaces an earlier one's
+        rows = pd.concat([pd.read_csv(f) for f in args.from_csv], ignore_index=True)  # a later file's row replaces an earlier one's
         print_table(args.task, rows.drop_duplicates(["preset", "seed", "steps"], keep="last"), "the files' episodes")
         return
     if args.root is None:
