@@ -30,6 +30,7 @@ COMMAND_MODULES = [  # in the order of ``misreward --help`` (and of docs/guide/c
     "misreward.cli.findings",
     "misreward.cli.check",
     "misreward.cli.calibrate",
+    "misreward.cli.stages",
 ]
 
 

@@ -1,0 +1,270 @@
+"""Stage bundles: finished stages (and, optionally, the resumable pieces of unfinished policies)
+packed into one ``.tar.gz``, to carry a results root's work to another machine.
+
+A study longer than one machine's life goes on elsewhere from what it had finished: ``export``
+on the first machine, ``import`` on the next, then the same command again reuses every imported
+stage (and goes on from every imported piece). A bundle is untrusted input: its members must be
+plain files under ``stages/KIND/HASH/`` or ``stages/KIND/.HASH.pieces/`` (no links, no other
+paths), every stage must pass ``artifacts.stage_problem`` with digests before it is moved into
+place, and a stage the root has finished already is kept as it is.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import shutil
+import tarfile
+import tempfile
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
+
+from misreward.artifacts import (CONFIG_FILE, DONE_FILE, MANIFEST_FILE, atomic_file, is_done,
+                                 move_aside, set_modes, stage_problem)
+from misreward.errors import MisrewardError, check
+
+FORMAT = "misreward-stages/1"
+INDEX = "bundle.json"  # {"format", "created", "misreward", "stages": [{"path", "bytes"}], "pieces": [...]}
+STAGES = "stages"
+_KIND = re.compile(r"[a-z][a-z0-9_]*")
+_HASH = re.compile(r"[0-9a-f]{12}")
+_PIECES = re.compile(r"\.([0-9a-f]{12})\.pieces")
+_PIECE_FILE = re.compile(r"piece_\d{3}\.pt|replay_buffer_\d{3}\.npz|pieces\.json")
+# A user reward's stage names a Python callable or holds a TorchScript file that reading it runs:
+# code, so it is never bundled; `misreward check` rebuilds it from the reward itself.
+UNCARRIED = {"user_rewards"}
+
+
+@dataclass
+class StageInfo:
+    """One stage directory under a results root (``stages/KIND/HASH``)."""
+
+    kind: str
+    hash: str
+    directory: Path
+    bytes: int
+    finished: bool
+    seconds: float | None  # its build's wall seconds, from the manifest (None: not recorded)
+
+    @property
+    def path(self) -> str:
+        return f"{self.kind}/{self.hash}"
+
+
+@dataclass
+class ImportSummary:
+    added: list[str] = field(default_factory=list)
+    kept: list[str] = field(default_factory=list)  # finished here already
+    rejected: dict[str, str] = field(default_factory=dict)  # path -> why
+    pieces: list[str] = field(default_factory=list)  # unfinished policies' pieces placed
+
+    def line(self) -> str:
+        out = f"imported {len(self.added)} stages, kept {len(self.kept)} already finished here"
+        if self.pieces:
+            out += f", placed the pieces of {len(self.pieces)} unfinished policies"
+        if self.rejected:
+            out += f"; rejected {len(self.rejected)}: " + "; ".join(f"{p} ({why})" for p, why in self.rejected.items())
+        return out
+
+
+def _json(path: Path):
+    return json.loads(Path(path).read_text())
+
+
+def _stages_dir(root: Path) -> Path:
+    root = Path(root)
+    check(root.is_dir(), f"{root} is not a directory; give a results root (the --out of a run or study)")
+    check((root / STAGES).is_dir() or not any(root.glob(f"*/*/{CONFIG_FILE}")),
+          f"{root} holds stages itself; give the results root above it (the folder that holds {STAGES}/)")
+    return root / STAGES
+
+
+def _bytes(directory: Path) -> int:
+    return sum(p.stat().st_size for p in Path(directory).rglob("*") if p.is_file() and not p.is_symlink())
+
+
+def list_stages(root: Path) -> list[StageInfo]:
+    """Every stage directory under ``root/stages``, finished or not, in path order."""
+    out = []
+    for directory in sorted(_stages_dir(root).glob("*/*")):
+        if not (directory.is_dir() and _KIND.fullmatch(directory.parent.name) and _HASH.fullmatch(directory.name)):
+            continue
+        try:
+            seconds = _json(directory / MANIFEST_FILE).get("built", {}).get("seconds")
+        except (OSError, ValueError, AttributeError):
+            seconds = None
+        out.append(StageInfo(directory.parent.name, directory.name, directory, _bytes(directory), is_done(directory), seconds))
+    return out
+
+
+def _pieces_dirs(root: Path) -> list[Path]:
+    """The pieces folders of policies not finished yet (a finished one keeps its pieces inside)."""
+    return [d for d in sorted(_stages_dir(root).glob("*/.*.pieces"))
+            if d.is_dir() and (m := _PIECES.fullmatch(d.name)) and not is_done(d.parent / m.group(1))
+            and (d / "pieces.json").exists()]
+
+
+def bundled(file: Path) -> set[str]:
+    """The stage paths (``KIND/HASH``) a bundle holds, from its index."""
+    return {entry["path"] for entry in _index(file)["stages"]}
+
+
+def _index(file: Path) -> dict:
+    with _open(file) as tar:
+        member = tar.next()
+        check(member is not None and member.name == INDEX and member.isfile(),
+              f"{file} does not start with {INDEX}: not a misreward stage bundle; make one with `misreward stages export`")
+        index = json.load(tar.extractfile(member))
+    check(isinstance(index, dict) and index.get("format") == FORMAT,
+          f"{file}'s {INDEX} is not of format {FORMAT}; export it again with this misreward")
+    return index
+
+
+def _open(file: Path) -> tarfile.TarFile:
+    file = Path(file)
+    check(file.is_file(), f"{file} does not exist; give a bundle written by `misreward stages export`")
+    try:
+        return tarfile.open(file, "r:gz")
+    except (tarfile.TarError, OSError, EOFError, zlib.error) as e:
+        raise MisrewardError(f"{file} is not a readable .tar.gz ({type(e).__name__}); give a bundle written by "
+                             f"`misreward stages export`") from None
+
+
+def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: tuple[str, ...] = (),
+                  pieces: bool = False, not_in: tuple[Path, ...] = ()) -> dict:
+    """Pack ``root``'s finished stages (only ``kinds`` / hashes starting with one of ``hashes``
+    where given; none a bundle in ``not_in`` holds) into ``file``; with ``pieces``, also the pieces
+    of its unfinished policies. Each stage is verified with digests first; a damaged one is
+    refused (one line naming it). Returns the bundle's index."""
+    root, file = Path(root), Path(file)
+    known = {info.kind for info in list_stages(root)}
+    for kind in kinds:
+        check(kind not in UNCARRIED, f"stages of kind {kind} run code when read, so they are never bundled; "
+                                     f"rerun `misreward check` with the reward on the other machine")
+        check(kind in known, f"no stage of kind {kind!r} under {root / STAGES}; kinds there: {', '.join(sorted(known)) or 'none'}")
+    skip = set().union(*(bundled(b) for b in not_in)) if not_in else set()
+    chosen = [info for info in list_stages(root) if info.finished and info.kind not in UNCARRIED and (not kinds or info.kind in kinds)
+              and (not hashes or info.hash.startswith(tuple(hashes))) and info.path not in skip]
+    for info in chosen:
+        problem = stage_problem(info.directory, digests=True)
+        check(problem is None, f"stage {info.path} under {root / STAGES} fails verification ({problem}); "
+                               f"rerun the run or study that made it, or leave it out with --kind / --hash")
+    loose = _pieces_dirs(root) if pieces else []
+    index = {"format": FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "misreward": _version(),
+             "stages": [{"path": info.path, "bytes": info.bytes} for info in chosen],
+             "pieces": [f"{d.parent.name}/{d.name}" for d in loose]}
+    check(chosen or loose, f"no finished stage under {root / STAGES} matches (or every one is in --not-in); nothing to export")
+    with atomic_file(file) as tmp, tarfile.open(tmp, "w:gz") as tar:
+        data = json.dumps(index, indent=2).encode()
+        member = tarfile.TarInfo(INDEX)
+        member.size, member.mtime = len(data), int(time.time())
+        tar.addfile(member, io.BytesIO(data))
+        for directory in [info.directory for info in chosen] + loose:
+            tar.add(directory, arcname=f"{STAGES}/{directory.parent.name}/{directory.name}", filter=_plain)
+    return index
+
+
+def _plain(member: tarfile.TarInfo) -> tarfile.TarInfo | None:
+    """Files and folders only, without the owner's names (a bundle goes to other machines)."""
+    if not (member.isfile() or member.isdir()):
+        return None
+    member.uid = member.gid = 0
+    member.uname = member.gname = ""
+    return member
+
+
+def _version() -> str:
+    from misreward import __version__
+
+    return __version__
+
+
+def _member_problem(member: tarfile.TarInfo) -> str | None:
+    """Why a bundle member may not be extracted, or None."""
+    path = PurePosixPath(member.name)
+    if member.name == INDEX:
+        return None
+    if not (member.isfile() or member.isdir()):
+        return "not a plain file or folder"
+    if path.is_absolute() or ".." in path.parts or len(path.parts) < 3 or path.parts[0] != STAGES:
+        return f"outside {STAGES}/KIND/HASH"
+    kind, top = path.parts[1], path.parts[2]
+    if not _KIND.fullmatch(kind) or not (_HASH.fullmatch(top) or _PIECES.fullmatch(top)):
+        return f"not under {STAGES}/KIND/HASH or {STAGES}/KIND/.HASH.pieces"
+    if kind in UNCARRIED:
+        return "a user reward's stage, which runs code when read"
+    if _PIECES.fullmatch(top) and (len(path.parts) > 4 or (len(path.parts) == 4 and not _PIECE_FILE.fullmatch(path.parts[3]))):
+        return "not a piece, replay buffer or pieces.json"
+    return None
+
+
+def import_stages(file: Path, root: Path) -> ImportSummary:
+    """Unpack a bundle into ``root/stages``: each finished stage that passes verification and is
+    not finished here already is moved into place; each unfinished policy's pieces are placed
+    where this root has fewer of that policy's pieces. A member outside the layout refuses the
+    whole bundle before anything is written."""
+    file, root = Path(file), Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    stages = _stages_dir(root)
+    _index(file)
+    summary = ImportSummary()
+    with _open(file) as tar:
+        try:
+            members = tar.getmembers()
+        except (tarfile.TarError, OSError, EOFError, zlib.error) as e:
+            raise MisrewardError(f"{file} is truncated or damaged ({type(e).__name__}); export it again") from None
+        for member in members:
+            if problem := _member_problem(member):
+                raise MisrewardError(f"{file} holds {member.name!r}, {problem}: not a bundle this misreward wrote; "
+                                     f"nothing was imported")
+        stages.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(dir=stages, prefix=".import-"))
+        try:
+            try:
+                # the data filter (Python ≥ 3.11.4) is a second guard: the members were checked above
+                kwargs = {"filter": "data"} if hasattr(tarfile, "data_filter") else {}
+                tar.extractall(tmp, members=[m for m in members if m.name != INDEX], **kwargs)
+            except (tarfile.TarError, OSError, EOFError, zlib.error) as e:
+                raise MisrewardError(f"{file} is truncated or damaged ({type(e).__name__}); export it again") from None
+            for directory in sorted((tmp / STAGES).glob("*/*")):
+                _place(directory, stages / directory.parent.name / directory.name, summary)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return summary
+
+
+def _place(source: Path, target: Path, summary: ImportSummary) -> None:
+    path = f"{target.parent.name}/{target.name}"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    if m := _PIECES.fullmatch(source.name):
+        if is_done(target.parent / m.group(1)) or _n_pieces(target) >= _n_pieces(source):
+            return
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(source, target)
+        set_modes(target)
+        summary.pieces.append(path)
+        return
+    if not (source / DONE_FILE).exists() or not (source / CONFIG_FILE).exists():
+        summary.rejected[path] = "not a finished stage"
+    elif problem := stage_problem(source, digests=True):
+        summary.rejected[path] = problem
+    elif is_done(target):
+        summary.kept.append(path)
+    else:
+        if target.exists():  # an unfinished leftover of an older misreward: kept aside, never deleted
+            move_aside(target)
+        os.replace(source, target)
+        set_modes(target)
+        summary.added.append(path)
+
+
+def _n_pieces(pieces_dir: Path) -> int:
+    try:
+        return len(_json(Path(pieces_dir) / "pieces.json"))
+    except (OSError, ValueError, TypeError):
+        return 0
