@@ -1,6 +1,8 @@
 """Measurement: where a results root's time went, per kind of stage: how many stages of each kind
 (policies on the true reward and on a learned one apart, per task), their core-minutes, the
-longest one, and the span from the first finished stage to the last.
+longest one, the span from the first finished stage to the last, and the critical path: from the
+last stage to finish back through the input that finished last, each stage's own wall time and
+the wait before it started, which together make the run's wall time.
 
     python benchmarks/stage_times.py ROOT
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections import defaultdict
 from datetime import datetime
@@ -38,6 +41,41 @@ def stage_time(d: Path) -> tuple[float | None, str | None]:
     if isinstance(metrics.get("seconds"), (int, float)):
         return metrics["seconds"] / metrics.get("population", 1), built.get("finished")
     return built.get("seconds"), built.get("finished")
+
+
+def wall_span(d: Path) -> tuple[datetime, datetime] | None:
+    """When a finished stage's build started and ended (wall clock), or None where not recorded.
+    A policy's training record (``metrics.json``'s ``seconds``: its population's wall time) is its
+    duration where it has one; else its build's wall seconds in the manifest."""
+    built = _json(d / "MANIFEST.json").get("built", {})
+    if not built.get("finished"):
+        return None
+    end = datetime.strptime(built["finished"], "%Y-%m-%dT%H:%M:%S%z")
+    metrics = _json(d / "metrics.json")
+    seconds = metrics["seconds"] if isinstance(metrics.get("seconds"), (int, float)) else built.get("seconds")
+    if seconds is None:
+        return None
+    return datetime.fromtimestamp(end.timestamp() - seconds, end.tzinfo), end
+
+
+def inputs(d: Path, by_hash: dict[str, Path]) -> list[Path]:
+    """The stages a stage's config names (every 12-hex string in it that is a stage here)."""
+    text = json.dumps(_json(d / "config.json").get("config", {}))
+    return [by_hash[h] for h in sorted(set(re.findall(r"\b[0-9a-f]{12}\b", text))) if h in by_hash and by_hash[h] != d]
+
+
+def critical_path(stages: list[Path]) -> list[tuple[Path, datetime, datetime]]:
+    """From the stage that finished last, back through the input of each that finished last."""
+    spans = {d: span for d in stages if (span := wall_span(d))}
+    by_hash = {d.name: d for d in spans}
+    if not spans:
+        return []
+    path, d = [], max(spans, key=lambda x: spans[x][1])
+    while d is not None:
+        path.append((d, *spans[d]))
+        before = [i for i in inputs(d, by_hash) if i in spans]
+        d = max(before, key=lambda x: spans[x][1]) if before else None
+    return path[::-1]
 
 
 def label(d: Path) -> str:
@@ -77,6 +115,15 @@ def main() -> None:
               f"({100 * sum(known) / total if total else 0:4.1f} %), longest {max(known) / 60:.1f}{unknown}")
     if len(finished) > 1:
         print(f"first to last finished stage: {(max(finished) - min(finished)).total_seconds() / 60:.1f} min of wall time")
+    if path := critical_path(stages):
+        print("critical path (each stage's own wall time, and the wait after its input finished):")
+        previous = None
+        for d, start, end in path:
+            wait = f", after {(start - previous).total_seconds() / 60:5.1f} min waiting" if previous else ""
+            print(f"  {d.parent.name}/{d.name} {label(d):45s} {start:%H:%M:%S}-{end:%H:%M:%S} "
+                  f"{(end - start).total_seconds() / 60:6.1f} min{wait}")
+            previous = end
+        print(f"  span of the path: {(path[-1][2] - path[0][1]).total_seconds() / 60:.1f} min")
 
 
 if __name__ == "__main__":

@@ -51,6 +51,21 @@ def test_manifest_records_every_file_and_a_reused_stage_is_not_rebuilt(tmp_path)
     assert 0.3 <= built["seconds"] < 5 and built["host"] == socket.gethostname()
 
 
+def test_stage_times_follows_the_critical_path_through_the_inputs_that_finished_last(tmp_path):
+    """``benchmarks/stage_times.py``'s critical path: from the last stage to finish back through
+    the input (named by hash in its config) that finished last, never through the one that did not."""
+    stages = tmp_path / "stages"
+    run_stage(stages, "policies", {"unrelated": 1}, lambda out: time.sleep(0.1))
+    early = run_stage(stages, "datasets", {"n": 1}, lambda out: time.sleep(0.1))
+    late = run_stage(stages, "datasets", {"n": 2}, lambda out: time.sleep(1.1))
+    last = run_stage(stages, "rewards", {"data": [early.name, late.name]}, lambda out: time.sleep(1.1))
+    script = Path(__file__).parent.parent / "benchmarks" / "stage_times.py"
+    out = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, check=True).stdout
+    path = out.split("critical path")[1].splitlines()[1:]
+    assert [line.split()[0] for line in path[:-1]] == [f"datasets/{late.name}", f"rewards/{last.name}"]
+    assert "waiting" not in path[0] and "waiting" in path[1] and "span of the path" in path[-1]
+
+
 @pytest.mark.parametrize("damage, verify", [
     ("truncate", False), ("delete", False), ("edit_config", False), ("truncate_config", False),
     ("same_size", True),  # found only by the digests: --verify
