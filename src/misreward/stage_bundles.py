@@ -241,7 +241,8 @@ def _place(source: Path, target: Path, summary: ImportSummary) -> None:
     path = f"{target.parent.name}/{target.name}"
     target.parent.mkdir(parents=True, exist_ok=True)
     if m := _PIECES.fullmatch(source.name):
-        if is_done(target.parent / m.group(1)) or _n_pieces(target) >= _n_pieces(source):
+        training = (target.parent / f".{m.group(1)}.claim").exists()  # a run here is writing these pieces
+        if training or is_done(target.parent / m.group(1)) or _n_pieces(target) >= _n_pieces(source):
             return
         if target.exists():
             shutil.rmtree(target)
