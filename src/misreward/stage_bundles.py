@@ -141,13 +141,14 @@ def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: t
     of its unfinished policies. Each stage is verified with digests first; a damaged one is
     refused (one line naming it). Returns the bundle's index."""
     root, file = Path(root), Path(file)
-    known = {info.kind for info in list_stages(root)}
+    infos = list_stages(root)
+    known = {info.kind for info in infos}
     for kind in kinds:
         check(kind not in UNCARRIED, f"stages of kind {kind} run code when read, so they are never bundled; "
                                      f"rerun `misreward check` with the reward on the other machine")
         check(kind in known, f"no stage of kind {kind!r} under {root / STAGES}; kinds there: {', '.join(sorted(known)) or 'none'}")
     skip = set().union(*(bundled(b) for b in not_in)) if not_in else set()
-    chosen = [info for info in list_stages(root) if info.finished and info.kind not in UNCARRIED and (not kinds or info.kind in kinds)
+    chosen = [info for info in infos if info.finished and info.kind not in UNCARRIED and (not kinds or info.kind in kinds)
               and (not hashes or info.hash.startswith(tuple(hashes))) and info.path not in skip]
     for info in chosen:
         problem = stage_problem(info.directory, digests=True)
