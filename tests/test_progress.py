@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import time
+import types
 
 from misreward import progress
 from misreward.progress import PROGRESS_DIR_ENV, Progress, StatusLine, describe, heartbeats, worker_pool
@@ -96,3 +97,11 @@ def test_a_ray_job_beats_into_the_study_status_line(tmp_path, monkeypatch):
     status.show("populations")
     assert out.getvalue().strip() == ("[table1] populations: 0/1 done, 1 running, 0 failed, ETA ? | "
                                       "expert (1 ppo policies, feeding): 40% of 1,000,000 steps, ETA 1m30s")
+
+
+def test_the_status_line_counts_jobs_in_flight_before_any_has_ended():
+    # The first stages of a study (an expert, its GT policies) run for an hour before one ends.
+    out = io.StringIO()
+    status = StatusLine("table1", 30, out, every=0.0)
+    runner._tick(status, types.SimpleNamespace(in_flight=2), "shared stages")
+    assert out.getvalue().strip() == "[table1] shared stages: 0/30 done, 2 running, 0 failed, ETA ?"

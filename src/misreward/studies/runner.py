@@ -75,8 +75,14 @@ def _build(nodes: dict[str, Node], out: Path, runner, study: str, stream, beats:
         progress.running = runner.in_flight
         progress.show("shared stages")
 
-    runner.tick = lambda: progress.show("shared stages", force=False)
+    runner.tick = lambda: _tick(progress, runner, "shared stages")
     execute(nodes, stages, runner, retries=RETRIES, keep_going=True, on_end=on_end)
+
+
+def _tick(progress: "StatusLine", runner, phase: str) -> None:
+    # in flight from the first job on, not only once one has ended: a study's first stages can run for an hour
+    progress.running = runner.in_flight
+    progress.show(phase, force=False)
 
 
 def _cell_job(cell_dict: dict, out: str, diagnostics: dict | None) -> dict:
@@ -208,7 +214,7 @@ def _run_cells(runner, jobs: list[Job], progress: "StatusLine", phase: str, on_d
         else:
             on_done(job, outcome)
 
-    runner.tick = lambda: progress.show(phase, force=False)
+    runner.tick = lambda: _tick(progress, runner, phase)
     progress.running = min(len(jobs), runner.slots)
     progress.show(phase, force=False)
     run_jobs(runner, jobs, RETRIES, on_end)
