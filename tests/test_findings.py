@@ -122,6 +122,28 @@ def test_an_export_under_another_name_and_a_bad_name(copy):
             findings.export_study(out, "distractors", copy / findings.DATA, bad)
 
 
+def test_a_merged_export_keeps_other_machines_seeds_and_refuses_other_settings(copy):
+    out = copy / "runs"
+    store = out / "results" / "distractors"
+    store.mkdir(parents=True)
+    base = {"study": "distractors", "task": "reacher", "rl_steps": 80000, "test_acc": 0.95, "learned_pref": 2.0,
+            "learned_gt": 1.0, "true_gt": -4.0, "random_return": -43.0, "success_gt": 0.98,
+            "factors": '{"distractors_kept": 3}', "distractors_kept": 3}
+    path = copy / findings.DATA / "distractors_L.csv"
+    # seeds 0 and 1 exported on another machine: seed 0 misidentified, seed 1's PREF reaches GT
+    pd.DataFrame([{**base, "cell": "k3-seed0", "seed": 0, "true_pref": -9.0, "success_pref": 0.1, "misidentified": True},
+                  {**base, "cell": "k3-seed1", "seed": 1, "true_pref": -4.1, "success_pref": 0.97,
+                   "misidentified": True}]).to_csv(path, index=False)  # seed 1's stale verdict, recomputed below
+    pd.DataFrame([{**base, "cell": "k3-seed2", "seed": 2, "true_pref": -8.0, "success_pref": 0.2}]).to_parquet(store / "c.parquet", index=False)
+    merged = pd.read_csv(findings.export_study(out, "distractors", copy / findings.DATA, "distractors_L", merge=True))
+    assert list(merged["seed"]) == [0, 1, 2] and list(merged["misidentified"]) == [True, False, True]
+    assert list(pd.read_csv(findings.export_study(out, "distractors", copy / findings.DATA, "distractors_L"))["seed"]) == [2]
+    pd.DataFrame([{**base, "rl_steps": 1_000_000, "cell": "k3-seed0", "seed": 0, "true_pref": -9.0,
+                   "success_pref": 0.1}]).to_csv(path, index=False)
+    with pytest.raises(MisrewardError, match="distractors_L.csv's rows ran with rl_steps=1000000, the store's with 80000"):
+        findings.export_study(out, "distractors", copy / findings.DATA, "distractors_L", merge=True)
+
+
 def test_a_study_page_table_is_generated_from_its_export(copy):
     rows = [{"cell": f"k{k}", "seed": s, "distractors_kept": k, "test_acc": 0.95 + 0.01 * s, "learned_pref": 2.0,
              "learned_gt": 1.0, "true_pref": -5.0 - k - s, "true_gt": -4.0, "success_pref": 0.5 - 0.1 * k,

@@ -11,7 +11,7 @@ def _findings(args) -> None:
 
     check(not args.export or args.study, "--export needs --study NAME (the study whose cells to export)")
     if args.export:
-        print(f"exported: {findings.export_study(args.export, args.study, args.root / findings.DATA, args.name, args.fill_knn)}")
+        print(f"exported: {findings.export_study(args.export, args.study, args.root / findings.DATA, args.name, args.fill_knn, args.merge)}")
     changed = findings.write(args.root, dry_run=args.check)
     if args.check and changed:
         raise SystemExit(f"misreward findings: out of date: {', '.join(map(str, changed))} (run `misreward findings`)")
@@ -27,5 +27,7 @@ def add_commands(sub) -> None:
     p.add_argument("--name", help="the export's file name under docs/studies/data (default: the study's name)")
     p.add_argument("--fill-knn", action="store_true", help="with --export: measure the kNN KL of cells diagnosed "
                                                             "before it existed, from their stored rollouts")
+    p.add_argument("--merge", action="store_true", help="with --export: keep the file's rows of cells and seeds the "
+                                                         "store lacks (seeds run on several machines)")
     p.add_argument("--check", action="store_true", help="change nothing; fail if a generated file is out of date")
     p.set_defaults(func=_findings)

@@ -54,11 +54,14 @@ def study_cells(data: Path) -> dict[str, list[dict]]:
     return out
 
 
-def export_study(results_root, study: str, data: Path = DATA, name: str | None = None, fill_knn: bool = False) -> Path:
+def export_study(results_root, study: str, data: Path = DATA, name: str | None = None, fill_knn: bool = False,
+                 merge: bool = False) -> Path:
     """A study store's current cells as ``data/<name or study>.csv``: config columns, the run's
     metrics and the diagnostics, one row per cell and seed, the verdict recomputed under today's
     rules. ``name`` keeps runs of one study at different budgets apart (``distractors_L``);
-    ``fill_knn`` measures the kNN KL of cells diagnosed before it existed, from their stored rollouts."""
+    ``fill_knn`` measures the kNN KL of cells diagnosed before it existed, from their stored rollouts;
+    ``merge`` keeps the file's rows of cells and seeds the store lacks (a study whose seeds ran on
+    several machines), refused where the two were run with different settings."""
     from misreward.evaluation.rows import CellRow
     from misreward.studies.store import study_results
 
@@ -74,9 +77,35 @@ def export_study(results_root, study: str, data: Path = DATA, name: str | None =
     check(name is None or re.fullmatch(r"[A-Za-z0-9_.-]+", name) and name != "paper_runs",
           f"--name {name!r} must be a plain file name (letters, digits, _ . -), not paper_runs")
     path = Path(data) / f"{name or study}.csv"
+    df = df[keep]
+    if merge and path.exists():
+        import pandas as pd
+
+        df = _merged(pd.read_csv(path), df, path, [c for c in CellRow.config_columns() if c not in factors])
     path.parent.mkdir(parents=True, exist_ok=True)
-    df[keep].sort_values(["cell", "seed"]).to_csv(path, index=False, float_format="%.6g", lineterminator="\n")
+    df.sort_values(["cell", "seed"]).to_csv(path, index=False, float_format="%.6g", lineterminator="\n")
     return path
+
+
+MERGE_FREE = ("study", "cell", "block", "group", "seed", "feature_set", "factors")  # what differs between cells and seeds
+
+
+def _merged(old, new, path: Path, config: list[str]):
+    """``new`` with the rows of ``old`` whose (cell, seed) it lacks, each verdict recomputed; refused
+    where a setting constant in both (a budget, a recipe) differs between them."""
+    import pandas as pd
+
+    for col in [c for c in config if c not in MERGE_FREE and c in old and c in new]:
+        a, b = old[col].dropna().unique(), new[col].dropna().unique()
+        check(not (len(a) == 1 and len(b) == 1 and str(a[0]) != str(b[0])),
+              f"--merge: {path.name}'s rows ran with {col}={a[0]}, the store's with {b[0]}; "
+              "export under another --name, or without --merge to replace the file")
+    check(set(old.get("study", [new["study"].iloc[0]])) <= set(new["study"]),
+          f"--merge: {path.name} holds another study's rows; export under another --name")
+    ours = set(zip(new["cell"], new["seed"].astype(int)))
+    kept = old[[(c, int(s)) not in ours for c, s in zip(old["cell"], old["seed"])]]
+    both = pd.concat([kept, new], ignore_index=True)
+    return both.assign(misidentified=[V.run_verdict(r)["misidentified"] for r in both.to_dict("records")])
 
 
 def _filled_knn(df, root: Path, study: str):
