@@ -40,9 +40,10 @@ def test_readme_is_short_and_leads_with_the_two_commands():
     quick = README[README.index("## Quick start"):]
     blocks = re.findall(r"```bash\n(.*?)```", quick, re.S)[:2]
     setup = "python3 -m venv .venv && . .venv/bin/activate && pip install -q torch==2.13.0 && pip install -q -e '.[test]'"
-    assert [b.strip().splitlines()[-1] for b in blocks] == [f"{setup} && misreward demo", f"{setup} && pytest -q"]
+    test = f"{setup} && pytest -q -n 2 --dist loadfile"
+    assert [b.strip().splitlines()[-1] for b in blocks] == [f"{setup} && misreward demo", test]
     ci = (ROOT / ".ci" / "run").read_text()
-    assert f"{setup} && pytest -q" in ci  # CI runs exactly the README's test command
+    assert test + "\n" in ci  # CI runs exactly the README's test command
 
 
 def test_readme_counts_its_findings_between_markers():
