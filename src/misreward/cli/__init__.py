@@ -41,6 +41,19 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"misreward: error: {self.prog}: {message} (see {self.prog} --help)\n")
 
 
+def directory(text: str):
+    """An ``--out`` that is (or will be) a directory: refused at parse time where it, or a folder
+    above it, is a file, before any stage starts."""
+    from pathlib import Path
+
+    path = Path(text)
+    blocker = next((p for p in (path, *path.parents) if p.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        where = "" if blocker == path else f" ({blocker} is a file)"
+        raise argparse.ArgumentTypeError(f"{text} is not a directory{where}; give a directory (created if missing)")
+    return path
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="misreward", description="Reward misidentification in preference-based reward learning.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging and full tracebacks")

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from misreward import pipeline
+from misreward.cli import directory
 from misreward.evaluation.table import format_table
 from misreward.overrides import apply, parse_assignment
 from misreward.pipeline.check import check_reward
@@ -56,7 +57,7 @@ def add_commands(sub) -> None:
     p.add_argument("--seeds", type=int, help="number of seeds (0..K-1)")
     p.add_argument("--expert-steps", type=int, help="RL steps for the expert, whose rollouts make the task's data")
     p.add_argument("--eval-episodes", type=int, help="evaluation episodes per policy (with --rl-steps)")
-    p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages are cached here)")
+    p.add_argument("--out", type=directory, default=Path("misreward_runs"), help="results root (stages are cached here)")
     p.add_argument("--name", help="run name (default check-<reward>)")
     p.add_argument("--calibration", type=Path, help="the calibration rule (misreward calibrate fit --rule) that gives the "
                                                     "probability of misidentification (default: the package's)")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from misreward.cli import directory
 from misreward.errors import check
 from misreward.output import print_json
 from misreward.validation import check_value
@@ -31,7 +32,7 @@ def _diagnose(args) -> None:
 def add_commands(sub) -> None:
     p = sub.add_parser("diagnose", help="saliency, spread, scatter, EPIC, KL and pre-RL probes for a run")
     p.add_argument("run_dir", type=Path, help="a run directory, root/runs/<name> (holds results.json)")
-    p.add_argument("--out", type=Path, help="output directory (default RUN_DIR/diagnostics)")
+    p.add_argument("--out", type=directory, help="output directory (default RUN_DIR/diagnostics)")
     p.add_argument("--seed", type=int, default=0, help="seed of the diagnostics' sampling (default 0)")
     p.add_argument("--kl-trajectories", type=int, default=50, help="trajectories per side for both KL estimates (discriminator, k-nearest neighbours)")
     p.add_argument("--epic-samples", type=int, default=4096, help="coverage transitions for EPIC")

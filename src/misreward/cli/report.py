@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from misreward.cli import directory
+
 
 def _report(args) -> None:
     from misreward.reports.html import render
@@ -16,7 +18,7 @@ def _report(args) -> None:
 def add_commands(sub) -> None:
     p = sub.add_parser("report", help="HTML report (tables, figures, rollout GIFs) of the studies and runs under DIR")
     p.add_argument("dir", type=Path, help="a results root (e.g. misreward_runs) or one run directory (root/runs/<name>)")
-    p.add_argument("--out", type=Path, help="report directory (default: DIR/report)")
+    p.add_argument("--out", type=directory, help="report directory (default: DIR/report)")
     p.add_argument("--no-gifs", action="store_true", help="skip the offscreen rollout GIFs")
     p.add_argument("--diagnose", action="store_true", help="run the diagnostics for runs that have none yet")
     p.set_defaults(func=_report)

@@ -6,6 +6,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from misreward.cli import directory
 from misreward.output import print_json
 from misreward.overrides import apply
 from misreward.reward.arrays import (SMALL_SPLIT, eval_on_arrays, load_array, read_feature_names, small_data_selection,
@@ -92,7 +93,7 @@ def add_commands(sub) -> None:
     t = rsub.add_parser("train", help="learn a reward from all pairs of (N, T, D) features and (N, T) true rewards")
     t.add_argument("--features", type=Path, required=True, help="(N, T, D) .npy of per-step features of N trajectories")
     t.add_argument("--rewards", type=Path, required=True, help="(N, T) .npy of per-step true rewards (zeros on padding)")
-    t.add_argument("--out", type=Path, required=True, help="model directory to write (model and metrics)")
+    t.add_argument("--out", type=directory, required=True, help="model directory to write (model and metrics)")
     t.add_argument("--val-frac", type=float, default=0.1, help="fraction of trajectories held out for validation (default 0.1)")
     t.add_argument("--seed", type=int, default=0, help="seed of the split, the teacher and the training (default 0)")
     t.add_argument("--feature-names", type=Path, help="text file, one feature name per line")

@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 from misreward import pipeline, recipes
+from misreward.cli import directory
 from misreward.cli.reward import add_reward_options, reward_settings
 from misreward.evaluation.table import format_table
 from misreward.overrides import apply, parse_assignment
@@ -76,7 +77,7 @@ def add_run_options(p, preset: str) -> None:
                    help="how PREF and GT train: ours (SB3), paper (RLlib 1.x SAC: [100, 100], lr 3e-3, a 4096 batch per env step), "
                         "paper-fast, population (SAC [100, 100] lr 3e-3 and PPO as batched populations) or fast "
                         "(population where its fidelity check holds: SAC)")
-    p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages are cached here)")
+    p.add_argument("--out", type=directory, default=Path("misreward_runs"), help="results root (stages are cached here)")
     p.add_argument("--name", help="run name (default: the preset's)")
     p.add_argument("--task", help="a task name (misreward tasks) or 'package.module:SPEC' (default reacher)")
     p.add_argument("--features", help="comma-separated feature sets, e.g. full,causal")

@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 from misreward import pipeline
+from misreward.cli import directory
 from misreward.cli.run import add_set_option, print_plan
 from misreward.errors import MisrewardError, check
 from misreward.overrides import parse_assignment
@@ -75,7 +76,7 @@ def add_commands(sub) -> None:
     p.add_argument("--preset", choices=pipeline.preset_names(),
                    help="the settings every cell starts from before the study's factors (default: the study's own "
                         "preset, else quick)")
-    p.add_argument("--out", type=Path, default=Path("misreward_runs"), help="results root (stages cached in OUT/stages, rows in OUT/results)")
+    p.add_argument("--out", type=directory, default=Path("misreward_runs"), help="results root (stages cached in OUT/stages, rows in OUT/results)")
     p.add_argument("--address", help="Ray cluster address to join (default: start a local one)")
     p.add_argument("--cpus-per-cell", type=float, default=1, help="CPUs Ray reserves per cell")
     p.add_argument("--workers", type=int, help="max cells in flight; 0 runs the cells in this process without Ray")
