@@ -106,6 +106,12 @@ def test_a_trend_record_takes_its_curve_from_the_export_and_names_a_floor(copy):
     findings.write(copy)
     rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 16)
     assert rec["verdict"] == "reproduced" and "inputs" in rec and "floor" not in rec["inputs"]["trend"]
+    assert rec["seeds"]["ours"] == 2 and "2 of 3 seeds" in rec["provisional"]  # its source, distractors_L, has 2
+    rec["source"]["study"] = "curve"  # 3 seeds: the count comes from the export, whatever the record said
+    (copy / findings.DATA / "findings.json").write_text(json.dumps([rec if r["id"] == 16 else r for r in recs]))
+    findings.write(copy)
+    rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 16)
+    assert rec["seeds"]["ours"] == 3 and not any("seeds" in p for p in rec["provisional"])
 
 
 def test_an_export_under_another_name_and_a_bad_name(copy):

@@ -267,6 +267,9 @@ def judged(root: Path) -> list[dict]:
         with (root / CALIBRATION).open() as f:
             studies["calibration"] = list(csv.DictReader(f))
     for rec in records:
+        src = rec.get("source") or {}
+        if src.get("kind") == "study" and src.get("study") in studies:  # the export's seeds, never a typed count
+            rec["seeds"]["ours"] = len({r["seed"] for r in studies[src["study"]]})
         j = judge(rec, paper, studies)
         rec["verdict"], rec["provisional"], rec["basis"] = j["verdict"], j["provisional"], j["basis"]
     return records
