@@ -27,6 +27,8 @@ def test_objects_set_the_fields_they_name_and_instances_replace():
     assert apply(paper, {"rl": RLConfig("ppo", 5000)}).rl == RLConfig("ppo", 5000)
     assert apply(paper, {"kl_penalty": 1}).kl_penalty == 1.0 and isinstance(apply(paper, {"kl_penalty": 1}).kl_penalty, float)
     assert pipeline.preset("quick", **{"rl.steps": 5000}).rl.steps == 5000
+    # a tuple setting from Python or a JSON study: one value is a tuple of one, as the CLI's "seeds=2"
+    assert apply(paper, {"seeds": 2}).seeds == (2,) and apply(paper, {"seeds": [0, 1]}).seeds == (0, 1)
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -34,6 +36,7 @@ def test_objects_set_the_fields_they_name_and_instances_replace():
     ({"size.x": 1}, "size is a single setting"),
     ({"rl.steps": "many"}, "rl.steps must be int; got 'many'"),
     ({"rl.steps": 1.5}, "rl.steps must be an integer"),
+    ({"seeds": [0, 1.5]}, "seeds must be an integer"),
     ({"rl": 5}, "rl is a group of settings"),
     ({"reward.hidden": "a,b"}, "hidden sizes must look like"),
 ])

@@ -74,8 +74,9 @@ def _value(hint, value: Any, where: str, current: Any):
     if isinstance(value, str):
         return _parse(hint, value, where)
     origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is tuple and isinstance(value, (list, tuple)):
-        return tuple(_parse(args[0], v, where) if isinstance(v, str) else v for v in value)
+    if origin is tuple:  # one value is a tuple of one, as the CLI reads "seeds=2"
+        return tuple(_parse(args[0], v, where) if isinstance(v, str) else _value(args[0], v, where, None)
+                     for v in (value if isinstance(value, (list, tuple)) else [value]))
     if hint in (int, float) and isinstance(value, (int, float)) and not isinstance(value, bool):
         check(hint is float or float(value).is_integer(), f"{where} must be an integer; got {value!r}")
         return hint(value)
