@@ -48,6 +48,10 @@ def test_an_imported_stage_is_reused_without_training(made, tmp_path, capsys):
     assert info.finished and info.kind == "policies" and info.bytes > 1000
     with pytest.raises(MisrewardError, match="nothing to export"):
         export_stages(root, tmp_path / "c.tar.gz", not_in=(tmp_path / "b.tar.gz",))
+    (there / "stages" / "rewards").mkdir()  # rewards still training: none finished, no typo
+    assert export_stages(there, tmp_path / "d.tar.gz", kinds=("policies", "rewards"))["stages"]
+    with pytest.raises(MisrewardError, match="no stage of kind 'reward' under .*; kinds there: policies, rewards"):
+        export_stages(there, tmp_path / "d.tar.gz", kinds=("reward",))
 
 
 def test_an_unfinished_policys_pieces_go_on_elsewhere_to_the_unbroken_weights(made, tmp_path):

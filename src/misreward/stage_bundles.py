@@ -142,7 +142,8 @@ def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: t
     refused (one line naming it). Returns the bundle's index."""
     root, file = Path(root), Path(file)
     infos = list_stages(root)
-    known = {info.kind for info in infos}
+    # a kind whose folder is there but holds nothing finished yet (rewards still training) is no typo
+    known = {info.kind for info in infos} | {d.name for d in (root / STAGES).glob("*") if d.is_dir()}
     for kind in kinds:
         check(kind not in UNCARRIED, f"stages of kind {kind} run code when read, so they are never bundled; "
                                      f"rerun `misreward check` with the reward on the other machine")
