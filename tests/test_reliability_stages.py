@@ -246,7 +246,7 @@ def test_a_ctrl_c_that_python_swallows_is_raised_at_the_next_progress_tick(monke
     ("all_equal", "no train pair has a strict preference"), ("huge", "not finite"),
     ("duplicate_names", "duplicate feature names"), ("names_dir", "cannot read feature names"),
     ("names_missing", "cannot read feature names"), ("out_is_file", "not a directory"),
-    ("out_under_file", "File exists"), ("val_frac", "give --val-frac 0.95 or less"),
+    ("out_under_file", "is a file"), ("val_frac", "give --val-frac 0.95 or less"),
 ])
 def test_reward_train_refuses_bad_data_in_one_line(tmp_path, capsys, problem, word):
     train = write_data(tmp_path, equal=problem == "all_equal", scale=1e30 if problem == "huge" else 1.0)
@@ -270,7 +270,10 @@ def test_reward_train_refuses_bad_data_in_one_line(tmp_path, capsys, problem, wo
         out = tmp_path / "f" / "m"
     elif problem == "val_frac":
         extra = ["--val-frac", "0.99"]
-    rc = main([*train, "--out", str(out), "--max-epochs", "2", *extra])
+    try:
+        rc = main([*train, "--out", str(out), "--max-epochs", "2", *extra])
+    except SystemExit as e:  # refused while parsing (--out a file)
+        rc = e.code
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and word in err, err
     assert not (tmp_path / "m").is_dir() and not list(tmp_path.glob(".m.tmp-*"))
