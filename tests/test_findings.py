@@ -106,12 +106,13 @@ def test_a_trend_record_takes_its_curve_from_the_export_and_names_a_floor(copy):
     findings.write(copy)
     rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 16)
     assert rec["verdict"] == "reproduced" and "inputs" in rec and "floor" not in rec["inputs"]["trend"]
-    assert rec["seeds"]["ours"] == 2 and "2 of 3 seeds" in rec["provisional"]  # its source, distractors_L, has 2
-    rec["source"]["study"] = "curve"  # 3 seeds: the count comes from the export, whatever the record said
-    (copy / findings.DATA / "findings.json").write_text(json.dumps([rec if r["id"] == 16 else r for r in recs]))
-    findings.write(copy)
-    rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 16)
-    assert rec["seeds"]["ours"] == 3 and not any("seeds" in p for p in rec["provisional"])
+    rec["source"]["study"] = "curve"  # the seed count comes from the export, whatever the record said
+    for seeds, tag in ((3, False), (2, True)):
+        pd.DataFrame([r for r in rows if r["seed"] < seeds]).to_csv(copy / findings.DATA / "curve.csv", index=False)
+        (copy / findings.DATA / "findings.json").write_text(json.dumps([rec if r["id"] == 16 else r for r in recs]))
+        findings.write(copy)
+        rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 16)
+        assert rec["seeds"]["ours"] == seeds and ("2 of 3 seeds" in rec["provisional"]) == tag
 
 
 def test_an_export_under_another_name_and_a_bad_name(copy):
@@ -140,7 +141,8 @@ def test_a_merged_export_keeps_other_machines_seeds_and_refuses_other_settings(c
     pd.DataFrame([{**base, "cell": "k3-seed0", "seed": 0, "true_pref": -9.0, "success_pref": 0.1, "misidentified": True},
                   {**base, "cell": "k3-seed1", "seed": 1, "true_pref": -4.1, "success_pref": 0.97,
                    "misidentified": True}]).to_csv(path, index=False)  # seed 1's stale verdict, recomputed below
-    pd.DataFrame([{**base, "cell": "k3-seed2", "seed": 2, "true_pref": -8.0, "success_pref": 0.2}]).to_parquet(store / "c.parquet", index=False)
+    pd.DataFrame([{**base, "rl_steps": 80000.0, "cell": "k3-seed2", "seed": 2, "true_pref": -8.0,  # 80000.0 is the CSV's 80000
+                   "success_pref": 0.2}]).to_parquet(store / "c.parquet", index=False)
     merged = pd.read_csv(findings.export_study(out, "distractors", copy / findings.DATA, "distractors_L", merge=True))
     assert list(merged["seed"]) == [0, 1, 2] and list(merged["misidentified"]) == [True, False, True]
     assert list(pd.read_csv(findings.export_study(out, "distractors", copy / findings.DATA, "distractors_L"))["seed"]) == [2]

@@ -90,6 +90,14 @@ def export_study(results_root, study: str, data: Path = DATA, name: str | None =
 MERGE_FREE = ("study", "cell", "block", "group", "seed", "feature_set", "factors")  # what differs between cells and seeds
 
 
+def _same_value(a, b) -> bool:
+    """One setting read back from a CSV (0) and from the store (0.0) is the same value."""
+    try:
+        return float(a) == float(b)
+    except (TypeError, ValueError):
+        return str(a) == str(b)
+
+
 def _merged(old, new, path: Path, config: list[str]):
     """``new`` with the rows of ``old`` whose (cell, seed) it lacks, each verdict recomputed; refused
     where a setting constant in both (a budget, a recipe) differs between them."""
@@ -97,7 +105,7 @@ def _merged(old, new, path: Path, config: list[str]):
 
     for col in [c for c in config if c not in MERGE_FREE and c in old and c in new]:
         a, b = old[col].dropna().unique(), new[col].dropna().unique()
-        check(not (len(a) == 1 and len(b) == 1 and str(a[0]) != str(b[0])),
+        check(not (len(a) == 1 and len(b) == 1 and not _same_value(a[0], b[0])),
               f"--merge: {path.name}'s rows ran with {col}={a[0]}, the store's with {b[0]}; "
               "export under another --name, or without --merge to replace the file")
     check(set(old.get("study", [new["study"].iloc[0]])) <= set(new["study"]),
