@@ -46,6 +46,7 @@ def test_an_imported_stage_is_reused_without_training(made, tmp_path, capsys):
     assert import_stages(tmp_path / "b.tar.gz", there).kept == [f"policies/{stage.name}"]
     [info] = list_stages(there)
     assert info.finished and info.kind == "policies" and info.bytes > 1000
+    assert info.seconds == read_json(stage / "metrics.json")["seconds"] > 0  # training's time, not the save's
     with pytest.raises(MisrewardError, match="nothing to export"):
         export_stages(root, tmp_path / "c.tar.gz", not_in=(tmp_path / "b.tar.gz",))
     (there / "stages" / "rewards").mkdir()  # rewards still training: none finished, no typo

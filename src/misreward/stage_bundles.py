@@ -48,7 +48,7 @@ class StageInfo:
     directory: Path
     bytes: int
     finished: bool
-    seconds: float | None  # its build's wall seconds, from the manifest (None: not recorded)
+    seconds: float | None  # its training's own record, else its build's wall seconds (None: not recorded)
 
     @property
     def path(self) -> str:
@@ -93,12 +93,21 @@ def list_stages(root: Path) -> list[StageInfo]:
     for directory in sorted(_stages_dir(root).glob("*/*")):
         if not (directory.is_dir() and _KIND.fullmatch(directory.parent.name) and _HASH.fullmatch(directory.name)):
             continue
-        try:
-            seconds = _json(directory / MANIFEST_FILE).get("built", {}).get("seconds")
-        except (OSError, ValueError, AttributeError):
-            seconds = None
-        out.append(StageInfo(directory.parent.name, directory.name, directory, _bytes(directory), is_done(directory), seconds))
+        out.append(StageInfo(directory.parent.name, directory.name, directory, _bytes(directory), is_done(directory),
+                             _seconds(directory)))
     return out
+
+
+def _seconds(directory: Path) -> float | None:
+    """A policy's training seconds per member (``metrics.json``: its population's wall time, the
+    manifest only timing the save), as ``benchmarks/stage_times.py`` counts them; else the build's."""
+    try:
+        metrics = _json(directory / "metrics.json") if (directory / "metrics.json").is_file() else {}
+        if isinstance(metrics.get("seconds"), (int, float)):
+            return metrics["seconds"] / metrics.get("population", 1)
+        return _json(directory / MANIFEST_FILE).get("built", {}).get("seconds")
+    except (OSError, ValueError, AttributeError, TypeError, ZeroDivisionError):
+        return None
 
 
 def _pieces_dirs(root: Path) -> list[Path]:
