@@ -15,7 +15,7 @@ def _list(args) -> None:
         print(f"{info.path:28s} {'finished' if info.finished else 'unfinished':10s} {info.bytes / 1e6:9.2f} MB {built}")
     done = [i for i in infos if i.finished]
     print(f"{len(done)} finished stages of {len(infos)}, {sum(i.bytes for i in done) / 1e6:.1f} MB, "
-          f"{sum(i.seconds or 0 for i in done) / 3600:.2f} h of recorded build time")
+          f"{sum(i.seconds or 0 for i in done) / 3600:.2f} h of recorded training or build time")
 
 
 def _export(args) -> None:
@@ -38,7 +38,7 @@ def add_commands(sub) -> None:
     p = sub.add_parser("stages", help="list a results root's stages; export finished ones to a bundle file and "
                                       "import it into another root (to go on with a run or study elsewhere)")
     verbs = p.add_subparsers(dest="verb", required=True)
-    ls = verbs.add_parser("list", help="each stage: kind/hash, finished or not, size, build time")
+    ls = verbs.add_parser("list", help="each stage: kind/hash, finished or not, size, training (or build) time")
     ls.add_argument("root", type=Path, help="a results root (the --out of a run or study)")
     ls.set_defaults(func=_list)
     ex = verbs.add_parser("export", help="pack finished stages (verified by digest) into a .tar.gz")
