@@ -69,7 +69,6 @@ def export_study(results_root, study: str, data: Path = DATA, name: str | None =
     check(len(df) > 0, f"no finished cells of study {study!r} under {results_root}; run `misreward study {study}` first")
     if fill_knn:
         df = _filled_knn(df, Path(results_root), study)
-    df = df.assign(misidentified=[V.run_verdict(r)["misidentified"] for r in df.to_dict("records")])
     factors = [k for f in df.get("factors", []) for k in json.loads(f or "{}")]  # e.g. distractors_kept
     keep = [c for c in CellRow.config_columns() + factors + CellRow.metric_columns() if c in df] + \
         [k for k in RUN_KEYS if k in df and k not in CellRow.metric_columns()]
@@ -82,6 +81,7 @@ def export_study(results_root, study: str, data: Path = DATA, name: str | None =
         import pandas as pd
 
         df = _merged(pd.read_csv(path), df, path, [c for c in CellRow.config_columns() if c not in factors])
+    df = df.assign(misidentified=[V.run_verdict(r)["misidentified"] for r in df.to_dict("records")])
     path.parent.mkdir(parents=True, exist_ok=True)
     df.sort_values(["cell", "seed"]).to_csv(path, index=False, float_format="%.6g", lineterminator="\n")
     return path
@@ -99,7 +99,7 @@ def _same_value(a, b) -> bool:
 
 
 def _merged(old, new, path: Path, config: list[str]):
-    """``new`` with the rows of ``old`` whose (cell, seed) it lacks, each verdict recomputed; refused
+    """``new`` with the rows of ``old`` whose (cell, seed) it lacks; refused
     where a setting constant in both (a budget, a recipe) differs between them."""
     import pandas as pd
 
@@ -112,8 +112,7 @@ def _merged(old, new, path: Path, config: list[str]):
           f"--merge: {path.name} holds another study's rows; export under another --name")
     ours = set(zip(new["cell"], new["seed"].astype(int)))
     kept = old[[(c, int(s)) not in ours for c, s in zip(old["cell"], old["seed"])]]
-    both = pd.concat([kept, new], ignore_index=True)
-    return both.assign(misidentified=[V.run_verdict(r)["misidentified"] for r in both.to_dict("records")])
+    return pd.concat([kept, new], ignore_index=True)
 
 
 def _filled_knn(df, root: Path, study: str):
