@@ -25,6 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
+from misreward.stage_bundles import stage_seconds  # noqa: E402
 
 
 def _json(path: Path) -> dict:
@@ -36,11 +37,7 @@ def _json(path: Path) -> dict:
 
 def stage_time(d: Path) -> tuple[float | None, str | None]:
     """A finished stage's core-seconds (None: not recorded) and when it finished (None: not recorded)."""
-    built = _json(d / "MANIFEST.json").get("built", {})
-    metrics = _json(d / "metrics.json")
-    if isinstance(metrics.get("seconds"), (int, float)):
-        return metrics["seconds"] / metrics.get("population", 1), built.get("finished")
-    return built.get("seconds"), built.get("finished")
+    return stage_seconds(d), _json(d / "MANIFEST.json").get("built", {}).get("finished")
 
 
 def wall_span(d: Path) -> tuple[datetime, datetime] | None:

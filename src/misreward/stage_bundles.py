@@ -94,13 +94,13 @@ def list_stages(root: Path) -> list[StageInfo]:
         if not (directory.is_dir() and _KIND.fullmatch(directory.parent.name) and _HASH.fullmatch(directory.name)):
             continue
         out.append(StageInfo(directory.parent.name, directory.name, directory, _bytes(directory), is_done(directory),
-                             _seconds(directory)))
+                             stage_seconds(directory)))
     return out
 
 
-def _seconds(directory: Path) -> float | None:
+def stage_seconds(directory: Path) -> float | None:
     """A policy's training seconds per member (``metrics.json``: its population's wall time, the
-    manifest only timing the save), as ``benchmarks/stage_times.py`` counts them; else the build's."""
+    manifest only timing the save); else the build's (``benchmarks/stage_times.py`` counts with it)."""
     try:
         metrics = _json(directory / "metrics.json") if (directory / "metrics.json").is_file() else {}
         if isinstance(metrics.get("seconds"), (int, float)):
