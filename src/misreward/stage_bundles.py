@@ -1,5 +1,5 @@
-"""Stage bundles: finished stages (and, optionally, the resumable pieces of unfinished policies)
-packed into one ``.tar.gz``, to carry a results root's work to another machine.
+"""Stage bundles: finished stages (and, optionally, the resumable pieces of unfinished policies and
+reward models) packed into one ``.tar.gz``, to carry a results root's work to another machine.
 
 A study longer than one machine's life goes on elsewhere from what it had finished: ``export``
 on the first machine, ``import`` on the next, then the same command again reuses every imported
@@ -33,7 +33,7 @@ STAGES = "stages"
 _KIND = re.compile(r"[a-z][a-z0-9_]*")
 _HASH = re.compile(r"[0-9a-f]{12}")
 _PIECES = re.compile(r"\.([0-9a-f]{12})\.pieces")
-_PIECE_FILE = re.compile(r"piece_\d{3}\.pt|replay_buffer_\d{3}\.npz|pieces\.json")
+_PIECE_FILE = re.compile(r"piece_\d{3}\.pt|replay_buffer_\d{3}\.npz|pieces\.json|training\.pt")  # a reward's: training.pt
 # A user reward's stage names a Python callable or holds a TorchScript file that reading it runs:
 # code, so it is never bundled; `misreward check` rebuilds it from the reward itself.
 UNCARRIED = {"user_rewards"}
@@ -60,12 +60,12 @@ class ImportSummary:
     added: list[str] = field(default_factory=list)
     kept: list[str] = field(default_factory=list)  # finished here already
     rejected: dict[str, str] = field(default_factory=dict)  # path -> why
-    pieces: list[str] = field(default_factory=list)  # unfinished policies' pieces placed
+    pieces: list[str] = field(default_factory=list)  # unfinished policies' and rewards' pieces placed
 
     def line(self) -> str:
         out = f"imported {len(self.added)} stages, kept {len(self.kept)} already finished here"
         if self.pieces:
-            out += f", placed the pieces of {len(self.pieces)} unfinished policies"
+            out += f", placed the pieces of {len(self.pieces)} unfinished stages"
         if self.rejected:
             out += f"; rejected {len(self.rejected)}: " + "; ".join(f"{p} ({why})" for p, why in self.rejected.items())
         return out
@@ -111,7 +111,7 @@ def stage_seconds(directory: Path) -> float | None:
 
 
 def _pieces_dirs(root: Path) -> list[Path]:
-    """The pieces folders of policies not finished yet (a finished one keeps its pieces inside)."""
+    """The pieces folders of policies and rewards not finished yet (a finished policy keeps its pieces inside)."""
     return [d for d in sorted(_stages_dir(root).glob("*/.*.pieces"))
             if d.is_dir() and (m := _PIECES.fullmatch(d.name)) and not is_done(d.parent / m.group(1))
             and (d / "pieces.json").exists()]
@@ -147,7 +147,7 @@ def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: t
                   pieces: bool = False, not_in: tuple[Path, ...] = ()) -> dict:
     """Pack ``root``'s finished stages (only ``kinds`` / hashes starting with one of ``hashes``
     where given; none a bundle in ``not_in`` holds) into ``file``; with ``pieces``, also the pieces
-    of its unfinished policies. Each stage is verified with digests first; a damaged one is
+    of its unfinished policies and rewards. Each stage is verified with digests first; a damaged one is
     refused (one line naming it). Returns the bundle's index."""
     root, file = Path(root), Path(file)
     infos = list_stages(root)
@@ -215,7 +215,7 @@ def _member_problem(member: tarfile.TarInfo) -> str | None:
 
 def import_stages(file: Path, root: Path) -> ImportSummary:
     """Unpack a bundle into ``root/stages``: each finished stage that passes verification and is
-    not finished here already is moved into place; each unfinished policy's pieces are placed
+    not finished here already is moved into place; each unfinished policy's or reward's pieces are placed
     where this root has fewer of that policy's pieces. A member outside the layout refuses the
     whole bundle before anything is written."""
     file, root = Path(file), Path(root)

@@ -24,7 +24,7 @@ def _export(args) -> None:
     index = export_stages(args.root, args.file, tuple(args.kind), tuple(args.hash), args.pieces, tuple(args.not_in))
     size = sum(s["bytes"] for s in index["stages"])
     print(f"exported {len(index['stages'])} stages ({size / 1e6:.1f} MB before compression)"
-          + (f" and the pieces of {len(index['pieces'])} unfinished policies" if index["pieces"] else "")
+          + (f" and the pieces of {len(index['pieces'])} unfinished stages" if index["pieces"] else "")
           + f" to {args.file}")
 
 
@@ -46,7 +46,7 @@ def add_commands(sub) -> None:
     ex.add_argument("file", type=Path, help="the bundle to write (.tar.gz)")
     ex.add_argument("--kind", action="append", default=[], help="only stages of this kind (policies, rewards, ...); repeatable")
     ex.add_argument("--hash", action="append", default=[], help="only stages whose hash starts so; repeatable")
-    ex.add_argument("--pieces", action="store_true", help="also the resumable pieces of policies not finished yet")
+    ex.add_argument("--pieces", action="store_true", help="also the resumable pieces of policies and reward models not finished yet")
     ex.add_argument("--not-in", action="append", default=[], type=Path, metavar="BUNDLE",
                     help="leave out the stages this bundle holds (to export only what is new); repeatable")
     ex.set_defaults(func=_export)

@@ -12,13 +12,14 @@ trained during RL).
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from misreward import tasks, teachers
-from misreward.artifacts import read_json, run_stage, write_json
+from misreward.artifacts import read_json, run_stage, stage_dir, write_json
 from misreward.data import dataset_file
 from misreward.data.checkpoints import checkpoint_rollouts
 from misreward.data.pairs import all_pairs
@@ -159,7 +160,7 @@ def reward_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set
     columns, names = tasks.get(cfg.task).resolve(feature_set), config["features"]
     train_seed = member_seed(seed, member)
 
-    def build(out: Path) -> None:
+    def build(out: Path, resume: Path) -> None:
         splits = {s: Trajectories.load(dataset_dir / f"{s}.npz") for s in SPLITS}
         train, labelling = preference_set(splits["train"], columns, cfg.teacher, seed)
         if bootstrap:
@@ -167,7 +168,7 @@ def reward_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set
             train = PreferenceSet(train.features, train.pairs[draw], train.labels[draw], train.lengths)
         val, _ = preference_set(splits["val"], columns, cfg.teacher, seed + 1)
         test, _ = preference_set(splits["test"], columns, "oracle", 0)
-        model, metrics = train_reward(train, val, names, cfg.reward, train_seed)
+        model, metrics = train_reward(train, val, names, cfg.reward, train_seed, resume=resume)
         metrics["test_accuracy"] = evaluate(model, test)["accuracy"]
         metrics["labelling"] = labelling.stats()
         model.save(out)
@@ -175,7 +176,18 @@ def reward_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set
             dataset_file.save(training_preferences(splits["train"], labelling), out / PREFERENCES)
         write_json(out / "metrics.json", metrics)
 
-    return run_stage(root, "rewards", config, build)
+    return resumable_reward(root, config, build)
+
+
+def resumable_reward(root: Path, config: dict, build) -> Path:
+    """``run_stage`` for a reward stage whose ``build(out, resume)`` trains with ``resume``
+    (``train_reward``), a folder beside the stage (``.HASH.pieces``) that keeps the training state
+    until the stage is done: a rerun after an interruption goes on from it."""
+    final = stage_dir(root, "rewards", config)
+    resume = final.parent / f".{final.name}.pieces"
+    directory = run_stage(root, "rewards", config, lambda out: build(out, resume))
+    shutil.rmtree(resume, ignore_errors=True)  # only an unfinished training goes on from it
+    return directory
 
 
 def ensemble_stage(root: Path, task: str, dataset_dir: Path, member_dirs: list[Path]) -> Path:
@@ -207,7 +219,7 @@ def drop_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, reward_dir: P
     ``cfg.drop`` features its saliency along the reward-learning trajectories ranks first (``drop_selection``)."""
     config = drop_config(cfg, dataset_dir.name, reward_dir.name, seed)
 
-    def build(out: Path) -> None:
+    def build(out: Path, resume: Path) -> None:
         spec, original = tasks.get(cfg.task), RewardModel.load(reward_dir)
         splits = {s: Trajectories.load(dataset_dir / f"{s}.npz") for s in SPLITS}
         steps = splits["train"].features[splits["train"].mask][:, spec.resolve(original.feature_names)]
@@ -217,13 +229,13 @@ def drop_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, reward_dir: P
         train, labelling = preference_set(splits["train"], columns, cfg.teacher, seed)
         val, _ = preference_set(splits["val"], columns, cfg.teacher, seed + 1)
         test, _ = preference_set(splits["test"], columns, "oracle", 0)
-        model, metrics = train_reward(train, val, names, cfg.reward, seed)
+        model, metrics = train_reward(train, val, names, cfg.reward, seed, resume=resume)
         metrics.update(test_accuracy=evaluate(model, test)["accuracy"], labelling=labelling.stats(), dropped=dropped,
                        saliency_importance=importance)
         model.save(out)
         write_json(out / "metrics.json", metrics)
 
-    return run_stage(root, "rewards", config, build)
+    return resumable_reward(root, config, build)
 
 
 def training_preferences(trajectories: Trajectories, labelling) -> dataset_file.PreferenceDataset:

@@ -23,30 +23,45 @@ trajectories: K-fold cross-validation over the training trajectories (each fold 
 ``cv_metric="accuracy"``, the pooled accuracy highest: the loss keeps rising once the logits grow
 overconfident while the ranking still improves), and the model then trains on all training pairs
 for that many epochs; ``val`` is only reported.
+
+``resume=DIR`` saves the training state (weights, optimiser, random generators, early-stopping
+bookkeeping, each finished fold) to ``DIR/training.pt`` at most every ``save_every`` seconds and
+after each fit, and a rerun with the same data, config and seed goes on from it: the per-pair L
+rewards train for hours, and a stop then loses at most ``save_every`` seconds. A resumed training
+ends with the weights of an unbroken one (tested).
 """
 
 from __future__ import annotations
 
 import copy
 import functools
+import hashlib
+import json
+import logging
 import math
+import os
 import re
 import time
 from dataclasses import asdict, dataclass, field, fields
-from typing import Callable, List
+from pathlib import Path
+from typing import Callable, List, NamedTuple
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from misreward.artifacts import write_json
 from misreward.errors import MisrewardError, check
 from misreward.progress import Progress
 from misreward.reward.model import RewardModel
 from misreward.threads import flushed_denormals, torch_threads
 from misreward.validation import RULES, check_fields, check_reward_memory, check_value
 
+log = logging.getLogger("misreward")
 SAMPLERS, CV_METRICS = RULES["reward.sampler"].choices, RULES["reward.cv_metric"].choices
+TRAINING_FILE, EPOCHS_FILE = "training.pt", "pieces.json"  # a resumable training's state and its epochs, one record each
+SAVE_SECONDS = 60.0
 ADDED_FIELDS = ("sampler", "folds", "cv_metric", "output_bias")  # recorded (and hashed) only when not at their defaults
 
 
@@ -151,7 +166,8 @@ def evaluate(model: RewardModel, data: PreferenceSet) -> dict:
 
 def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[str],
                  config: RewardConfig = RewardConfig(), seed: int = 0,
-                 init: RewardModel | None = None) -> tuple[RewardModel, dict]:
+                 init: RewardModel | None = None, resume: Path | None = None,
+                 save_every: float = SAVE_SECONDS) -> tuple[RewardModel, dict]:
     """Fit a reward model by Bradley-Terry with Adam + weight decay and early stopping on the
     validation loss (or a cross-validated number of epochs, ``config.folds``); returns the model
     and its metrics.
@@ -159,14 +175,17 @@ def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[s
     :param init: fine-tune a copy of this model (its architecture, weights and input
         standardisation; ``config.hidden``, ``config.normalize`` and ``config.output_bias`` are then
         unused) instead of a freshly initialised one. ``init`` itself is left unchanged.
+    :param resume: a folder to save the training state in (every ``save_every`` seconds and after
+        each fit) and to go on from, where it holds one of the same data, config, seed and ``init``.
     """
     check_fields(config, "reward")  # lr, weight decay, batch, epochs, patience, sampler, folds: one line before any epoch
     check_value("seed", seed)
     check_folds(config.folds, len(train.features))
     if init is None:
         check_reward_memory(config.hidden, train.features.shape[2], int(train.lengths.sum()))
+    saver = TrainingState(resume, _training_key(train, val, config, seed, init), save_every)
     with torch_threads(), flushed_denormals():
-        model, metrics = _train_reward(train, val, feature_names, config, seed, init)
+        model, metrics = _train_reward(train, val, feature_names, config, seed, init, saver)
     diverged = [what for what, bad in (
         (f"train loss {metrics['train_loss']:.3g}", not math.isfinite(metrics["train_loss"])),
         ("non-finite weights", not all(bool(torch.isfinite(p).all()) for p in model.parameters())),
@@ -183,15 +202,16 @@ def check_folds(folds: int, n: int) -> None:
                       f"trajectories) to choose the epochs by cross-validation; got {folds} (set by --folds)")
 
 
-def _train_reward(train, val, feature_names, config, seed, init):
+def _train_reward(train, val, feature_names, config, seed, init, saver):
     check(train.features.shape[2] == len(feature_names), f"{len(feature_names)} feature names for {train.features.shape[2]} feature columns")
     check(val.features.shape[2] == train.features.shape[2], "validation and training features have different widths")
     if init is not None:
         check(init.feature_names == list(feature_names),
               f"the initial reward model reads features {init.feature_names} but the data has {list(feature_names)}")
-    start = time.time()
-    cv = _cross_validate(train, feature_names, config, seed, init) if config.folds else None
-    model, history, best_epoch = _fit(train, val, feature_names, config, seed, init, cv["epochs"] if cv else None)
+    start = time.time() - saver.seconds  # a resumed training's seconds include those before the stop
+    cv = _cross_validate(train, feature_names, config, seed, init, saver) if config.folds else None
+    model, history, best_epoch = _fit(train, val, feature_names, config, seed, init, cv["epochs"] if cv else None,
+                                      saver, config.folds)
     train_metrics, val_metrics = evaluate(model, train), evaluate(model, val)
     metrics = {"train_accuracy": train_metrics["accuracy"], "val_accuracy": val_metrics["accuracy"],
                "train_loss": train_metrics["loss"], "val_loss": val_metrics["loss"],
@@ -202,18 +222,32 @@ def _train_reward(train, val, feature_names, config, seed, init):
     return model, metrics
 
 
-def _fit(train, val, feature_names, config, seed, init, epochs=None):
+def _fit(train, val, feature_names, config, seed, init, epochs=None, saver=None, fit=0):
     """Train a seeded model; with ``epochs``, exactly that many (the last weights), else up to
-    ``max_epochs`` with early stopping (the best-validation weights). -> (model, history, best epoch)"""
+    ``max_epochs`` with early stopping (the best-validation weights). ``saver`` keeps its state as
+    fit number ``fit`` (a fold's, or the final one) and puts back a saved one.
+    -> (model, history, best epoch)"""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     model = copy.deepcopy(init) if init is not None else _fresh_model(train, feature_names, config)
-    run_epoch = _epoch_runner(model, train, config)
-    best, best_state, best_epoch, stale, history = float("inf"), copy.deepcopy(model.state_dict()), 0, 0, []
-    with Progress(epochs or config.max_epochs, "reward model", "epoch") as bar:
-        for epoch in range(1, (epochs or config.max_epochs) + 1):
+    saved = saver.state(fit) if saver else None
+    if saved:
+        model.load_state_dict(saved["model"])
+    runner = _epoch_runner(model, train, config)
+    best, best_state, best_epoch, stale, history, stopped = float("inf"), copy.deepcopy(model.state_dict()), 0, 0, [], False
+    if saved:
+        runner.load(saved["optimizer"])
+        rng.bit_generator.state = saved["rng"]
+        torch.set_rng_state(saved["torch_rng"])
+        best, best_state, best_epoch, stale, history, stopped = (saved[k] for k in (
+            "best", "best_state", "best_epoch", "stale", "history", "stopped"))
+    n_epochs = epochs or config.max_epochs
+    with Progress(n_epochs - len(history), "reward model", "epoch") as bar:
+        for epoch in range(len(history) + 1, n_epochs + 1):
+            if stopped:
+                break
             model.train()
-            run_epoch(rng)
+            runner.run(rng)
             val_metrics = evaluate(model, val)
             history.append({"epoch": epoch, "val_loss": val_metrics["loss"], "val_accuracy": val_metrics["accuracy"]})
             bar.update()
@@ -221,8 +255,12 @@ def _fit(train, val, feature_names, config, seed, init, epochs=None):
                 best, best_state, best_epoch, stale = val_metrics["loss"], copy.deepcopy(model.state_dict()), epoch, 0
             else:
                 stale += 1
-                if stale >= config.patience and not epochs:
-                    break
+                stopped = stale >= config.patience and not epochs
+            if saver:
+                saver.save(fit, {"model": model.state_dict(), "optimizer": runner.state(), "rng": rng.bit_generator.state,
+                                 "torch_rng": torch.get_rng_state(), "best": best, "best_state": best_state,
+                                 "best_epoch": best_epoch, "stale": stale, "history": history, "stopped": stopped},
+                           final=stopped or epoch == n_epochs)
     if epochs:
         best_epoch = epochs
     else:
@@ -231,7 +269,7 @@ def _fit(train, val, feature_names, config, seed, init, epochs=None):
     return model, history, best_epoch
 
 
-def _cross_validate(train, feature_names, config, seed, init) -> dict:
+def _cross_validate(train, feature_names, config, seed, init, saver=None) -> dict:
     """K-fold over the training trajectories: each fold trains for ``max_epochs`` on the others and
     records its held-out loss and accuracy after every epoch; the budget is the epoch where the
     curve of ``config.cv_metric``, pooled over the folds' pairs, is best (the earliest such epoch)."""
@@ -242,7 +280,7 @@ def _cross_validate(train, feature_names, config, seed, init) -> dict:
         fold_train, fold_val = train.subset(np.setdiff1d(np.arange(n), held)), train.subset(held)
         check(len(fold_train.pairs) > 0 and len(fold_val.pairs) > 0,
               f"fold {k + 1} of {config.folds} has no labelled pairs to train on or to validate with; use fewer folds")
-        _, history, _ = _fit(fold_train, fold_val, feature_names, config, seed, init, config.max_epochs)
+        _, history, _ = _fit(fold_train, fold_val, feature_names, config, seed, init, config.max_epochs, saver, k)
         losses.append([h["val_loss"] for h in history])
         accuracies.append([h["val_accuracy"] for h in history])
         weights.append(len(fold_val.pairs))
@@ -263,8 +301,75 @@ def _fresh_model(train: PreferenceSet, feature_names: list[str], config: RewardC
     return RewardModel(feature_names, config.hidden, mean, std, output_bias=config.output_bias)
 
 
+# -- the saved state of a resumable training --------------------------------------------------
+def _training_key(train: PreferenceSet, val: PreferenceSet, config: RewardConfig, seed: int, init) -> str:
+    """What a saved state must have been trained on to be resumed: a digest of the data, config, seed and start."""
+    digest = hashlib.sha256(json.dumps([config.record(), seed], sort_keys=True, default=str).encode())
+    for data in (train, val):
+        for array in (data.features, data.lengths, data.pairs, data.labels):
+            digest.update(np.ascontiguousarray(array).tobytes())
+    for tensor in (init.state_dict().values() if init is not None else ()):
+        digest.update(tensor.detach().numpy().tobytes())
+    return digest.hexdigest()
+
+
+_STATE_KEYS = {"model", "optimizer", "rng", "torch_rng", "best", "best_state", "best_epoch", "stale", "history", "stopped"}
+
+
+class TrainingState:
+    """A training's state in ``directory/training.pt`` (``torch.load(weights_only=True)``: tensors
+    and numbers, never code), one entry per fit, and ``pieces.json`` beside it, one record per
+    saved epoch (what ``stage_bundles`` compares). A state of other data, an older format or a
+    damaged file is ignored with a warning (and overwritten): the training starts over."""
+
+    def __init__(self, directory: Path | None, key: str, every: float = SAVE_SECONDS):
+        self.path, self.key, self.every, self._last = (Path(directory) / TRAINING_FILE if directory else None), key, every, time.time()
+        self.fits, self.seconds, self._began = {}, 0.0, time.time()
+        if self.path is not None and self.path.exists():
+            self._read()
+
+    def _read(self) -> None:
+        try:
+            saved = torch.load(self.path, weights_only=True)
+            ok = (isinstance(saved, dict) and saved.get("key") == self.key and isinstance(saved.get("fits"), dict)
+                  and all(isinstance(f, dict) and _STATE_KEYS <= f.keys() for f in saved["fits"].values()))
+            why = "of other data, config or seed"
+        except Exception as e:  # noqa: BLE001 - a truncated or crafted file: every failure means start over
+            ok, why = False, f"unreadable ({type(e).__name__})"
+        if not ok:
+            log.warning("reward training state %s is %s; training from the start", self.path, why)
+            return
+        self.fits, self.seconds = saved["fits"], float(saved.get("seconds", 0.0))
+        log.info("reward training goes on from %s (%d epochs saved)", self.path, self.n_epochs())
+
+    def n_epochs(self) -> int:
+        return sum(len(f["history"]) for f in self.fits.values())
+
+    def state(self, fit: int) -> dict | None:
+        return self.fits.get(fit)
+
+    def save(self, fit: int, state: dict, final: bool = False) -> None:
+        """Keep fit ``fit``'s state; on disk when ``final`` (its last epoch) or ``every`` seconds have passed."""
+        self.fits[fit] = state
+        if self.path is None or not (final or time.time() - self._last >= self.every):
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        torch.save({"key": self.key, "fits": self.fits, "seconds": self.seconds + time.time() - self._began}, tmp)
+        os.replace(tmp, self.path)
+        write_json(self.path.parent / EPOCHS_FILE, [{"fit": k, "epoch": h["epoch"]} for k, f in sorted(self.fits.items())
+                                                    for h in f["history"]])
+        self._last = time.time()
+
+
 # -- one epoch of updates, per sampler ---------------------------------------------------------
-def _epoch_runner(model: RewardModel, data: PreferenceSet, config: RewardConfig) -> Callable[[np.random.Generator], None]:
+class _Runner(NamedTuple):
+    run: Callable[[np.random.Generator], None]  # one epoch
+    state: Callable[[], dict]  # the optimiser's state, to go on from
+    load: Callable[[dict], None]
+
+
+def _epoch_runner(model: RewardModel, data: PreferenceSet, config: RewardConfig) -> _Runner:
     if config.sampler == "trajectories":
         return _trajectory_epochs(model, data, config)
     if config.batch_pairs == 1:
@@ -284,7 +389,11 @@ def _pair_epochs(model, data, config):
             opt.zero_grad()
             loss.backward()
             opt.step()
-    return run
+    return _adam_runner(run, opt)
+
+
+def _adam_runner(run, opt: torch.optim.Optimizer) -> _Runner:
+    return _Runner(run, lambda: {"adam": opt.state_dict()}, lambda state: opt.load_state_dict(state["adam"]))
 
 
 def _trajectory_epochs(model, data, config):
@@ -308,7 +417,7 @@ def _trajectory_epochs(model, data, config):
             opt.zero_grad()
             loss.backward()
             opt.step()
-    return run
+    return _adam_runner(run, opt)
 
 
 def _pair_table(pairs: np.ndarray, n: int) -> torch.Tensor:
@@ -354,7 +463,12 @@ def _per_pair_epochs(model, data, config):
         with torch.no_grad():
             for p, v in zip(params, views):
                 p.copy_(v)
-    return run
+
+    def load(saved):  # the parameters came back with the model's state, before ``flat`` was taken from them
+        exp_avg.copy_(saved["exp_avg"])
+        exp_avg_sq.copy_(saved["exp_avg_sq"])
+        state["step"] = int(saved["step"])
+    return _Runner(run, lambda: {"exp_avg": exp_avg.clone(), "exp_avg_sq": exp_avg_sq.clone(), "step": state["step"]}, load)
 
 
 def _per_pair_epoch(x: Tensor, mask: Tensor, pairs: Tensor, signs: Tensor, labels: Tensor, order: Tensor,
