@@ -3,18 +3,32 @@ task PPO is for), its update is SB3's update on the same rollout, timeouts are b
 learned reward replaces the true one, and settings mean what they mean in SB3.
 (Stages, pieces and the SIGKILL resume are tested for both algorithms in test_population.py.)"""
 
+import subprocess
+import sys
+import time
+
 import numpy as np
 import pytest
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.logger import configure
 
+from misreward.artifacts import read_json
 from misreward.errors import MisrewardError
+from misreward.policy import backends
+from misreward.policy.backends.population import ROLLOUT_RECORD
+from misreward.policy.config import PolicyJob, RLConfig
+from misreward.progress import Progress
+from misreward.stage_bundles import export_stages, import_stages
 from misreward.policy.algorithms import make_env
 from misreward.policy.population.common import Member
 from misreward.policy.population.ppo import GaussianActor, PPOSettings, Population, RolloutBuffer, explained_variance, rollout_stats
 
 TINY = {"n_steps": 32, "batch_size": 16, "n_epochs": 2, "policy_kwargs": {"net_arch": [16, 16]}}
+
+
+def _policy(stage) -> torch.Tensor:
+    return torch.cat([v.flatten() for v in torch.load(stage / "policy.pt", weights_only=True)["actor"].values()])
 
 
 def _state(population: Population, i: int) -> torch.Tensor:
@@ -214,3 +228,83 @@ def test_a_last_minibatch_of_one_row_is_not_normalised():
     pop = Population("reacher", PPOSettings.from_kwargs({"n_steps": 3, "batch_size": 5, "n_epochs": 1}), [Member(0)], 2)
     pop.train(6)
     assert all(torch.isfinite(p).all() for p in pop.agent.parameters())
+
+
+# -- going on within a piece -------------------------------------------------------------------
+class Stopped(Exception):
+    """Raised where a kill would land: in the middle of a piece."""
+
+
+def _train_until_stopped(settings, members, steps, stop_at):
+    """Train, keeping every saved state, and stop at the ``stop_at``-th save (after keeping it)."""
+    saved = []
+
+    def checkpoint(states):
+        saved.append(states())
+        if len(saved) == stop_at:
+            raise Stopped
+    with pytest.raises(Stopped):
+        Population("feeding", settings, members, 1).train(steps, piece=1, checkpoint=checkpoint)
+    return saved
+
+
+def test_a_ppo_piece_stopped_between_rollouts_goes_on_to_the_unbroken_weights(caplog):
+    # Feeding's episodes are 200 steps, so a rollout of 200 ends every env's episode: a save point.
+    settings = PPOSettings.from_kwargs({**TINY, "n_steps": 200, "batch_size": 50, "n_epochs": 1})
+    seven = lambda features: np.full(len(features), 7.0, np.float32)  # noqa: E731
+    members = lambda: [Member(0), Member(3, seven, np.arange(3))]  # noqa: E731
+    unbroken = Population("feeding", settings, members(), 1)
+    episodes = unbroken.train(800, piece=1)
+    saved = _train_until_stopped(settings, members(), 800, stop_at=2)
+    assert [s[0]["num_timesteps"] for s in saved] == [200, 400] and len(saved[-1][0]["envs"]["episodes"]) == 2
+    resumed, stepped = Population("feeding", settings, members(), 1), []
+    again = resumed.train(800, piece=1, resume=saved[-1], progress=stepped.append)
+    assert sum(stepped) == 400  # went on from step 400, not the piece's start
+    assert resumed.num_timesteps == 800 and again == episodes and resumed.stats == unbroken.stats
+    for i in range(2):
+        assert torch.equal(_state(resumed, i), _state(unbroken, i))
+    # a state whose envs do not reset as recorded (another task version) trains the piece from its start
+    bad = [{**s, "envs": {**s["envs"], "obs": s["envs"]["obs"] + 1}} for s in saved[-1]]
+    fresh, stepped = Population("feeding", settings, members(), 1), []
+    with caplog.at_level("WARNING", "misreward"):
+        fresh.train(800, piece=1, resume=bad, progress=stepped.append)
+    assert sum(stepped) == 800 and "training the piece from its start" in caplog.text
+    assert torch.equal(_state(fresh, 0), _state(unbroken, 0))
+
+
+def test_no_save_point_where_a_rollout_does_not_end_every_episode():
+    saves = []
+    settings = PPOSettings.from_kwargs({**TINY, "n_steps": 150, "batch_size": 50, "n_epochs": 1})  # 200 is no multiple
+    Population("feeding", settings, [Member(0)], 1).train(600, checkpoint=lambda states: saves.append(states()))
+    assert [s[0]["num_timesteps"] for s in saves] == []  # 150, 300, 450: none ends an episode; 600 ends the piece
+
+
+def test_a_sigkilled_ppo_stage_goes_on_within_its_one_piece_and_a_bundle_carries_it(tmp_path):
+    kwargs = {**TINY, "n_steps": 200, "batch_size": 50, "n_epochs": 1}
+    rl = RLConfig("ppo", 1000, 1, kwargs, backend="population")  # one piece, five rollouts
+    unbroken = backends.train([PolicyJob(tmp_path / "unbroken", "feeding", rl, s) for s in (0, 1)])
+    root = tmp_path / "killed"
+    jobs = [PolicyJob(root / "stages", "feeding", rl, s) for s in (0, 1)]
+    code = (f"from pathlib import Path; from misreward.policy.config import RLConfig, PolicyJob; "
+            f"from misreward.policy import backends; import misreward.policy.backends.population as p; "
+            f"p.ROLLOUT_SAVE_SECONDS = 0; rl = RLConfig('ppo', 1000, 1, {kwargs!r}, backend='population'); "
+            f"backends.train([PolicyJob(Path({str(root / 'stages')!r}), 'feeding', rl, s) for s in (0, 1)])")
+    job = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.DEVNULL)
+    record, deadline = jobs[1].pieces_dir / ROLLOUT_RECORD, time.time() + 600
+    while time.time() < deadline and job.poll() is None and (read_json(record)["num_timesteps"] if record.exists() else 0) < 400:
+        time.sleep(0.02)
+    job.kill()
+    job.wait()
+    assert 400 <= read_json(record)["num_timesteps"] < 1000 and not jobs[0].directory.exists()
+    index = export_stages(root, tmp_path / "b.tar.gz", pieces=True)
+    assert sorted(index["pieces"]) == sorted(f"policies/{job.pieces_dir.name}" for job in jobs)
+    import_stages(tmp_path / "b.tar.gz", tmp_path / "carried")
+    for where in (root, tmp_path / "carried"):
+        stepped = []
+        with pytest.MonkeyPatch.context() as m:
+            m.setattr(Progress, "update", lambda self, n=1: stepped.append(n))
+            again = backends.train([PolicyJob(where / "stages", "feeding", rl, s) for s in (0, 1)])
+        assert sum(stepped) <= 600  # from its saved rollout, not the start
+        for a, b in zip(again, unbroken):
+            assert a.name == b.name and torch.equal(_policy(a), _policy(b))
+        assert not list((where / "stages" / "policies").glob(".*.pieces"))

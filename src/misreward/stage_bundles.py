@@ -33,7 +33,9 @@ STAGES = "stages"
 _KIND = re.compile(r"[a-z][a-z0-9_]*")
 _HASH = re.compile(r"[0-9a-f]{12}")
 _PIECES = re.compile(r"\.([0-9a-f]{12})\.pieces")
-_PIECE_FILE = re.compile(r"piece_\d{3}\.pt|replay_buffer_\d{3}\.npz|pieces\.json|training\.pt")  # a reward's: training.pt
+# a policy's pieces, buffers and state within a piece (rollout.*); a reward's training state (training.*)
+_PIECE_FILE = re.compile(r"piece_\d{3}\.pt|replay_buffer_\d{3}\.npz|pieces\.json|(rollout|training)\.(pt|json)")
+_PROGRESS = ("pieces.json", "rollout.json", "training.json")  # what an unfinished stage's pieces folder records
 # A user reward's stage names a Python callable or holds a TorchScript file that reading it runs:
 # code, so it is never bundled; `misreward check` rebuilds it from the reward itself.
 UNCARRIED = {"user_rewards"}
@@ -114,7 +116,7 @@ def _pieces_dirs(root: Path) -> list[Path]:
     """The pieces folders of policies and rewards not finished yet (a finished policy keeps its pieces inside)."""
     return [d for d in sorted(_stages_dir(root).glob("*/.*.pieces"))
             if d.is_dir() and (m := _PIECES.fullmatch(d.name)) and not is_done(d.parent / m.group(1))
-            and (d / "pieces.json").exists()]
+            and any((d / name).exists() for name in _PROGRESS)]
 
 
 def bundled(file: Path) -> set[str]:
@@ -209,7 +211,7 @@ def _member_problem(member: tarfile.TarInfo) -> str | None:
     if kind in UNCARRIED:
         return "a user reward's stage, which runs code when read"
     if _PIECES.fullmatch(top) and (len(path.parts) > 4 or (len(path.parts) == 4 and not _PIECE_FILE.fullmatch(path.parts[3]))):
-        return "not a piece, replay buffer or pieces.json"
+        return "not a piece, replay buffer, pieces.json or training state"
     return None
 
 
@@ -253,7 +255,7 @@ def _place(source: Path, target: Path, summary: ImportSummary) -> None:
     target.parent.mkdir(parents=True, exist_ok=True)
     if m := _PIECES.fullmatch(source.name):
         training = (target.parent / f".{m.group(1)}.claim").exists()  # a run here is writing these pieces
-        if training or is_done(target.parent / m.group(1)) or _n_pieces(target) >= _n_pieces(source):
+        if training or is_done(target.parent / m.group(1)) or _progress(target) >= _progress(source):
             return
         if target.exists():
             shutil.rmtree(target)
@@ -275,8 +277,11 @@ def _place(source: Path, target: Path, summary: ImportSummary) -> None:
         summary.added.append(path)
 
 
-def _n_pieces(pieces_dir: Path) -> int:
-    try:
-        return len(_json(Path(pieces_dir) / "pieces.json"))
-    except (OSError, ValueError, TypeError):
-        return 0
+def _progress(pieces_dir: Path) -> tuple[int, int, int]:
+    """How far an unfinished stage's pieces got: (finished pieces, env steps into the next, reward epochs)."""
+    def read(name, measure):
+        try:
+            return int(measure(_json(Path(pieces_dir) / name)))
+        except (OSError, ValueError, TypeError, KeyError):
+            return 0
+    return (read("pieces.json", len), read("rollout.json", lambda r: r["num_timesteps"]), read("training.json", len))

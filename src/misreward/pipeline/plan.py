@@ -160,8 +160,11 @@ def add_config(plan: Plan, stages: Path, cfg: PipelineConfig) -> None:
 
 
 def _pieces_done(directory: Path) -> int:
-    record = directory.parent / f".{directory.name}.pieces" / "pieces.json"
-    return sum(int(p["steps"]) for p in read_json(record)) if record.exists() else 0
+    """Env steps a policy has kept so far: its finished pieces, or its state within a piece (PPO's ``rollout.json``)."""
+    pieces = directory.parent / f".{directory.name}.pieces"
+    done = sum(int(p["steps"]) for p in read_json(pieces / "pieces.json")) if (pieces / "pieces.json").exists() else 0
+    rollout = pieces / "rollout.json"
+    return max(done, int(read_json(rollout)["num_timesteps"])) if rollout.exists() else done
 
 
 def plan_configs(stages: Path, configs: list[PipelineConfig]) -> Plan:

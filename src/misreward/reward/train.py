@@ -60,7 +60,7 @@ from misreward.validation import RULES, check_fields, check_reward_memory, check
 
 log = logging.getLogger("misreward")
 SAMPLERS, CV_METRICS = RULES["reward.sampler"].choices, RULES["reward.cv_metric"].choices
-TRAINING_FILE, EPOCHS_FILE = "training.pt", "pieces.json"  # a resumable training's state and its epochs, one record each
+TRAINING_FILE, EPOCHS_FILE = "training.pt", "training.json"  # a resumable training's state and its epochs, one record each
 SAVE_SECONDS = 60.0
 ADDED_FIELDS = ("sampler", "folds", "cv_metric", "output_bias")  # recorded (and hashed) only when not at their defaults
 
@@ -318,7 +318,7 @@ _STATE_KEYS = {"model", "optimizer", "rng", "torch_rng", "best", "best_state", "
 
 class TrainingState:
     """A training's state in ``directory/training.pt`` (``torch.load(weights_only=True)``: tensors
-    and numbers, never code), one entry per fit, and ``pieces.json`` beside it, one record per
+    and numbers, never code), one entry per fit, and ``training.json`` beside it, one record per
     saved epoch (what ``stage_bundles`` compares). A state of other data, an older format or a
     damaged file is ignored with a warning (and overwritten): the training starts over."""
 

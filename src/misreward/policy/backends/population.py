@@ -6,7 +6,11 @@ execution detail: caching, pieces and resume work per member.
 SAC and PPO populations land the same way. While training, each member has its pieces folder
 beside its stage (``.HASH.pieces/``, ``policy.pieces``): after every piece, ``piece_NNN.pt`` (its
 weights, Adam state and step count; an ORPO member's discriminator state too), for SAC its replay
-buffer, and ``pieces.json``. A rerun after a kill loads every member at the last piece all of them finished and goes on from there. A finished
+buffer, and ``pieces.json``. A rerun after a kill loads every member at the last piece all of them finished and goes on from there.
+Within a PPO piece, every ``ROLLOUT_SAVE_SECONDS`` at a rollout that ended every env's episode
+(Feeding's and Itch Scratching's 200-step episodes divide the paper's 2,400-step rollouts),
+``rollout.pt`` and ``rollout.json`` keep each member's state there, and a rerun goes on from them to
+the weights of an unbroken run: a 1M-step piece of hours loses minutes to a stop. A finished
 stage holds ``policy.pt`` (``population.stages.load_stage_policy``), ``metrics.json`` (wall time,
 steps/s of the policy and per core-second, the population size, learning curve of true returns)
 and, when training ran in several pieces, ``pieces/``.
@@ -14,14 +18,16 @@ and, when training ran in several pieces, ``pieces/``.
 
 from __future__ import annotations
 
+import logging
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from misreward import tasks
-from misreward.artifacts import atomic_file, is_done, run_stage, write_json
+from misreward.artifacts import LOAD_ERRORS, atomic_file, is_done, run_stage, write_json
 from misreward.errors import check
 from misreward.policy.backends.base import Backend
 from misreward.policy.config import POLICY_FILE, PolicyJob, RLConfig
@@ -31,7 +37,10 @@ from misreward.policy.population.stages import SETTINGS, load_stage_policy, make
 from misreward.progress import Progress
 from misreward.reward.orpo import save_final
 
+log = logging.getLogger("misreward")
 CURVE_POINTS = 10  # learning-curve points per piece
+ROLLOUT_FILE, ROLLOUT_RECORD = "rollout.pt", "rollout.json"  # a PPO member's state within a piece, and its step
+ROLLOUT_SAVE_SECONDS = 120.0
 REWARD_STATE = "reward_state"  # a piece's key for the state of a reward that trains with the policy (ORPO)
 
 
@@ -96,7 +105,8 @@ class _Pieces:
 
     def __init__(self, jobs: list[PolicyJob], rl: RLConfig):
         self.jobs, self.rl, self.buffered = jobs, rl, rl.algo == "sac"  # PPO's rollouts are used up within a piece
-        self.population = self.bar = self.state = None
+        self.population = self.bar = self.state = self.resume = None
+        self.saved_at, self.seconds = 0.0, 0.0  # the last rollout save; the piece's seconds before this process
 
     def start(self, k: int, steps: int) -> None:
         jobs = self.jobs
@@ -109,16 +119,54 @@ class _Pieces:
             for member, state in zip(self.population.members, states):
                 if REWARD_STATE in state:  # a reward that trains, as that piece left it
                     member.reward_fn.load_training_state(state[REWARD_STATE])
-        self.bar = Progress(steps, f"RL population ({len(jobs)} {self.rl.algo} policies, {jobs[0].task})", "step")
+        self.resume = self._saved_rollouts(k) if self._rollouts_save() else None
+        done = self.resume[0]["num_timesteps"] - self.population.num_timesteps if self.resume else 0
+        self.bar = Progress(steps - done, f"RL population ({len(jobs)} {self.rl.algo} policies, {jobs[0].task})", "step")
+
+    def _rollouts_save(self) -> bool:
+        """PPO saves within its pieces; not with a reward that trains beside it (ORPO keeps its state per piece)."""
+        return hasattr(self.population, "rollout_states") and not any(
+            m.reward_fn is not None and m.reward_fn.trains for m in self.population.members)
+
+    def _saved_rollouts(self, k: int) -> list[dict] | None:
+        """Every member's saved state within piece ``k``, where all of them saved the same step of it."""
+        files = [job.pieces_dir / ROLLOUT_FILE for job in self.jobs]
+        if not any(f.exists() for f in files):
+            return None
+        try:
+            states = [torch.load(f, weights_only=True) for f in files]
+            steps = {(s["piece"], s["num_timesteps"]) for s in states}
+        except (*LOAD_ERRORS, KeyError, TypeError) as e:
+            log.warning("cannot read a saved rollout of piece %d (%s); training the piece from its start", k, type(e).__name__)
+            return None
+        if len(steps) != 1 or next(iter(steps))[0] != k:
+            log.warning("the members' saved rollouts are of different steps or pieces; training piece %d from its start", k)
+            return None
+        self.seconds = float(states[0].get("seconds", 0.0))
+        log.info("population goes on within piece %d from step %d of its members' saved rollouts", k, states[0]["num_timesteps"])
+        return states
 
     def piece(self, k: int, steps: int) -> list[dict]:
         population = self.population
         first = population.num_timesteps
-        episodes = population.train(steps, piece=k, progress=self.bar.update)
+        began = self.saved_at = time.time()
+        within = {"resume": self.resume, "checkpoint": lambda states: self._save_rollouts(states, began)} if self._rollouts_save() else {}
+        episodes = population.train(steps, piece=k, progress=self.bar.update, **within)
+        seconds, self.resume, self.seconds = self.seconds + time.time() - began, None, 0.0
         stats = population.stats or [{}] * len(self.jobs)  # per member, SB3's logged figures (PPO records them)
-        return [{"num_timesteps": population.num_timesteps, "population": len(self.jobs),
+        return [{"num_timesteps": population.num_timesteps, "population": len(self.jobs), "seconds": seconds,
                  "curve": _curve(episodes[i], first, population.num_timesteps), **({"stats": stats[i]} if stats[i] else {})}
                 for i in range(len(self.jobs))]
+
+    def _save_rollouts(self, states, began: float) -> None:
+        if time.time() - self.saved_at < ROLLOUT_SAVE_SECONDS:
+            return
+        seconds = self.seconds + time.time() - began
+        for job, state in zip(self.jobs, states()):
+            with atomic_file(job.pieces_dir / ROLLOUT_FILE) as tmp:
+                torch.save({**state, "seconds": seconds}, tmp)
+            write_json(job.pieces_dir / ROLLOUT_RECORD, {"piece": state["piece"], "num_timesteps": state["num_timesteps"]})
+        self.saved_at = time.time()
 
     def save_state(self, i: int, pieces_dir: Path, k: int) -> None:
         self.state = self.population.member_state(i)
@@ -134,6 +182,8 @@ class _Pieces:
             self.state[REWARD_STATE] = reward.training_state()
         with atomic_file(path) as tmp:
             torch.save(self.state, tmp)
+        for name in (ROLLOUT_FILE, ROLLOUT_RECORD):  # the piece supersedes them
+            (Path(path).parent / name).unlink(missing_ok=True)
 
     def close(self) -> None:
         if self.bar is not None:

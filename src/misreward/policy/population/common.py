@@ -98,14 +98,25 @@ class Step:
     truncated: np.ndarray
 
 
+class _ResetRecord(gym.Wrapper):
+    """Keeps the state of the env's generator as it was before its last reset: a task env's reset
+    depends on that alone, so an env is put back just after a reset by setting it and resetting."""
+
+    def reset(self, *, seed=None, options=None):
+        self.before_reset = self.env.unwrapped.np_random.bit_generator.state
+        return self.env.reset(seed=seed, options=options)
+
+
 class MemberEnvs:
     """All members' environments as one gymnasium ``SyncVectorEnv`` of K x n_envs task envs (member
     i owns rows i*n..(i+1)*n, seeded from (its seed, ``piece``)), with same-step autoreset. Steps
-    give each member its own reward; ``episodes`` logs finished episodes' true returns."""
+    give each member its own reward; ``episodes`` logs finished episodes' true returns. Just after
+    every env reset (every episode ended at one step), ``member_state`` and ``restore`` save and put
+    back a member's envs."""
 
     def __init__(self, task: str, members: Sequence[Member], n_envs: int, piece: int):
         self.members, self.k, self.n, self.dim = list(members), len(members), n_envs, tasks.get(task).dim
-        self.envs = gym.vector.SyncVectorEnv([lambda: tasks.make(task)] * (self.k * n_envs),
+        self.envs = gym.vector.SyncVectorEnv([lambda: _ResetRecord(tasks.make(task))] * (self.k * n_envs),
                                              autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
         seeds = [int(x) for m in self.members for x in np.random.SeedSequence([m.seed, piece, 3]).generate_state(n_envs)]
         obs, _ = self.envs.reset(seed=seeds)
@@ -138,6 +149,26 @@ class MemberEnvs:
         self.obs = self._split(next_obs)
         return Step(self.obs, self._split(final_obs), rewards, terminated.reshape(self.k, self.n),
                     truncated.reshape(self.k, self.n))
+
+    def member_state(self, i: int) -> dict:
+        """Member ``i``'s envs, each just reset: its generator's state before that reset, the
+        observation it gave, and the member's finished episodes."""
+        envs = self.envs.envs[i * self.n:(i + 1) * self.n]
+        return {"before_reset": [env.before_reset for env in envs], "obs": torch.from_numpy(self.obs[i].copy()),
+                "episodes": self.episodes[i]}
+
+    def restore(self, states: Sequence[dict]) -> bool:
+        """Every member's envs as ``member_state`` saved them (reset again from the generator state
+        each had); False, leaving the envs to be rebuilt, where a reset gives another observation."""
+        for i, state in enumerate(states):
+            for j, (env, before) in enumerate(zip(self.envs.envs[i * self.n:(i + 1) * self.n], state["before_reset"])):
+                env.unwrapped.np_random.bit_generator.state = before
+                obs, _ = env.reset()
+                if not np.array_equal(np.asarray(obs, np.float32), state["obs"][j].numpy()):
+                    return False
+            self.obs[i] = state["obs"].numpy()
+            self.episodes[i] = [list(e) for e in state["episodes"]]
+        return True
 
     def close(self) -> None:
         self.envs.close()

@@ -17,6 +17,7 @@ the final observation, GAE(λ), advantages normalised per minibatch, clipped sur
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -30,6 +31,7 @@ from misreward.policy.population.common import (Member, MemberEnvs, MemberPolicy
                                                 layer_widths, noise, split_kwargs)
 from misreward.threads import torch_threads
 
+log = logging.getLogger("misreward")
 POLICY_FORMAT = "misreward.population_ppo"
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
@@ -218,14 +220,20 @@ class Population:
         self.obs_dim, self.low, self.high = box_space(self.task, "PPO")
         self.agent = PopulationPPO([m.seed for m in self.members], self.obs_dim, len(self.low), self.settings)
 
-    def train(self, steps: int, piece: int = 0, progress: Callable[[int], None] | None = None) -> list[list]:
+    def train(self, steps: int, piece: int = 0, progress: Callable[[int], None] | None = None,
+              resume: Sequence[dict] | None = None, checkpoint: Callable[[Callable[[], list[dict]]], None] | None = None) -> list[list]:
         """At least ``steps`` more env steps per member, in whole rollouts (SB3's ``learn``), on
         fresh environments. All randomness of the piece comes from (member seed, ``piece``), as in
-        population SAC. Returns each member's finished episodes as [num_timesteps, true return, success]."""
-        with torch_threads():
-            return self._train(steps, piece, progress)
+        population SAC. Returns each member's finished episodes as [num_timesteps, true return, success].
 
-    def _train(self, steps: int, piece: int, progress: Callable[[int], None] | None) -> list[list]:
+        Within the piece: after a rollout whose last step ended every env's episode (a fixed-horizon
+        task whose ``n_steps`` the horizon divides), ``checkpoint`` is called with a function that
+        gives every member's state there (``rollout_states``); ``resume``, states it gave for this
+        piece, goes on from them to what the unbroken piece gives."""
+        with torch_threads():
+            return self._train(steps, piece, progress, resume, checkpoint)
+
+    def _train(self, steps: int, piece: int, progress, resume, checkpoint) -> list[list]:
         s, k, n, act_dim = self.settings, len(self.members), self.n_envs, len(self.low)
         gens = [generator(m.seed, piece, 1) for m in self.members]  # action noise
         rngs = [np.random.default_rng([m.seed, piece, 2]) for m in self.members]  # minibatch order
@@ -233,6 +241,14 @@ class Population:
         buffer = self.buffer = RolloutBuffer(s.n_steps, k, n, self.obs_dim, act_dim)
         episode_start, end = np.ones((k, n), np.float32), self.num_timesteps + steps
         rollouts = []  # each rollout's statistics: its updates' means, per member
+        if resume is not None:
+            if envs.restore([state["envs"] for state in resume]):
+                end, rollouts = self._resume(resume, gens, rngs)
+            else:
+                log.warning("a saved rollout of piece %d does not reset its environments as it recorded; "
+                            "training the piece from its start", piece)
+                envs.close()
+                envs = MemberEnvs(self.task, self.members, n, piece)
         while self.num_timesteps < end:
             for t in range(s.n_steps):
                 obs = envs.obs
@@ -256,12 +272,30 @@ class Population:
             rollouts.append(rollout_stats(epochs))
             rollouts[-1]["explained_variance"] = explained_variance(buffer.data["value"], returns)
             rollouts[-1]["log_std"] = self.agent.log_std.detach().mean(-1).numpy()
+            if checkpoint is not None and episode_start.all() and self.num_timesteps < end:
+                checkpoint(lambda: self.rollout_states(piece, end, rollouts, gens, rngs, envs))
         envs.close()
         self.stats = [{key: float(np.mean([r[key][i] for r in rollouts])) for key in rollouts[0]} for i in range(k)]
         return envs.episodes
 
     def member_state(self, i: int) -> dict:
         return {"agent": self.agent.member_state(i), "num_timesteps": self.num_timesteps}
+
+    def rollout_states(self, piece: int, end: int, rollouts: list[dict], gens, rngs, envs: MemberEnvs) -> list[dict]:
+        """Every member's state between two rollouts of a piece, its envs just reset (tensors and numbers only)."""
+        return [{"piece": piece, "end": end, **self.member_state(i), "noise": gens[i].get_state(),
+                 "order": rngs[i].bit_generator.state, "envs": envs.member_state(i),
+                 "rollouts": [{key: torch.from_numpy(np.array(r[key][i:i + 1])) for key in r} for r in rollouts]}
+                for i in range(len(self.members))]
+
+    def _resume(self, states: Sequence[dict], gens, rngs) -> tuple[int, list[dict]]:
+        self.load_members(states)
+        for gen, rng, state in zip(gens, rngs, states):
+            gen.set_state(state["noise"])
+            rng.bit_generator.state = state["order"]
+        rollouts = [{key: np.concatenate([state["rollouts"][r][key].numpy() for state in states]) for key in states[0]["rollouts"][r]}
+                    for r in range(len(states[0]["rollouts"]))]
+        return int(states[0]["end"]), rollouts
 
     def load_members(self, states: Sequence[dict]) -> None:
         self.agent.load_members([s["agent"] for s in states])
