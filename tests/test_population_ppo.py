@@ -3,6 +3,7 @@ task PPO is for), its update is SB3's update on the same rollout, timeouts are b
 learned reward replaces the true one, and settings mean what they mean in SB3.
 (Stages, pieces and the SIGKILL resume are tested for both algorithms in test_population.py.)"""
 
+import shutil
 import subprocess
 import sys
 import time
@@ -16,10 +17,10 @@ from stable_baselines3.common.logger import configure
 from misreward.artifacts import read_json
 from misreward.errors import MisrewardError
 from misreward.policy import backends
-from misreward.policy.backends.population import ROLLOUT_RECORD
+from misreward.policy.backends.population import ROLLOUT_RECORD, rollout_file
 from misreward.policy.config import PolicyJob, RLConfig
 from misreward.progress import Progress
-from misreward.stage_bundles import export_stages, import_stages
+from misreward.stage_bundles import export_stages, import_stages, under_way
 from misreward.policy.algorithms import make_env
 from misreward.policy.population.common import Member
 from misreward.policy.population.ppo import GaussianActor, PPOSettings, Population, RolloutBuffer, explained_variance, rollout_stats
@@ -296,6 +297,11 @@ def test_a_sigkilled_ppo_stage_goes_on_within_its_one_piece_and_a_bundle_carries
     job.kill()
     job.wait()
     assert 400 <= read_json(record)["num_timesteps"] < 1000 and not jobs[0].directory.exists()
+    steps = [read_json(job.pieces_dir / ROLLOUT_RECORD)["num_timesteps"] for job in jobs]
+    assert sorted(under_way(root)) == sorted((f"policies/{job.directory.name}", f"{t:,} env steps") for job, t in zip(jobs, steps))
+    # as a kill between two members' saves leaves them: member 0 a step ahead, its previous save still kept
+    (saved,) = jobs[0].pieces_dir.glob("rollout_*.pt")
+    shutil.copy(saved, rollout_file(jobs[0].pieces_dir, max(steps) + 200))
     index = export_stages(root, tmp_path / "b.tar.gz", pieces=True)
     assert sorted(index["pieces"]) == sorted(f"policies/{job.pieces_dir.name}" for job in jobs)
     import_stages(tmp_path / "b.tar.gz", tmp_path / "carried")

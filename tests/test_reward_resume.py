@@ -14,7 +14,7 @@ from misreward.pipeline.stages import resumable_reward
 from misreward.reward import train as reward_train
 from misreward.reward.model import RewardModel
 from misreward.reward.train import EPOCHS_FILE, TRAINING_FILE, RewardConfig, train_reward
-from misreward.stage_bundles import export_stages, import_stages
+from misreward.stage_bundles import export_stages, import_stages, under_way
 from test_no_code_on_disk import Payload
 from test_reward_fast import linear_data, ragged_data
 
@@ -124,6 +124,7 @@ def test_the_reward_stage_keeps_its_state_beside_it_until_done_and_a_bundle_carr
             resumable_reward(stages, stage_config, build)
     (pieces,) = (stages / "rewards").glob(".*.pieces")
     assert len(json.loads((pieces / EPOCHS_FILE).read_text())) == 3
+    assert under_way(tmp_path / "a") == [(f"rewards/{pieces.name[1:13]}", "3 epochs")]
     index = export_stages(tmp_path / "a", tmp_path / "b.tar.gz", pieces=True)
     assert index["pieces"] == [f"rewards/{pieces.name}"] and index["stages"] == []
     assert import_stages(tmp_path / "b.tar.gz", tmp_path / "c").pieces == index["pieces"]

@@ -34,7 +34,7 @@ _KIND = re.compile(r"[a-z][a-z0-9_]*")
 _HASH = re.compile(r"[0-9a-f]{12}")
 _PIECES = re.compile(r"\.([0-9a-f]{12})\.pieces")
 # a policy's pieces, buffers and state within a piece (rollout.*); a reward's training state (training.*)
-_PIECE_FILE = re.compile(r"piece_\d{3}\.pt|replay_buffer_\d{3}\.npz|pieces\.json|(rollout|training)\.(pt|json)")
+_PIECE_FILE = re.compile(r"piece_\d{3}\.pt|replay_buffer_\d{3}\.npz|pieces\.json|rollout_\d{10}\.pt|rollout\.json|training\.(pt|json)")
 _PROGRESS = ("pieces.json", "rollout.json", "training.json")  # what an unfinished stage's pieces folder records
 # A user reward's stage names a Python callable or holds a TorchScript file that reading it runs:
 # code, so it is never bundled; `misreward check` rebuilds it from the reward itself.
@@ -117,6 +117,16 @@ def _pieces_dirs(root: Path) -> list[Path]:
     return [d for d in sorted(_stages_dir(root).glob("*/.*.pieces"))
             if d.is_dir() and (m := _PIECES.fullmatch(d.name)) and not is_done(d.parent / m.group(1))
             and any((d / name).exists() for name in _PROGRESS)]
+
+
+def under_way(root: Path) -> list[tuple[str, str]]:
+    """The unfinished stages whose pieces folder keeps saved work, as (``KIND/HASH``, what it keeps)."""
+    out = []
+    for d in _pieces_dirs(root):
+        pieces, steps, epochs = _progress(d)
+        kept = [f"{pieces} pieces" if pieces else "", f"{steps:,} env steps" if steps else "", f"{epochs} epochs" if epochs else ""]
+        out.append((f"{d.parent.name}/{_PIECES.fullmatch(d.name).group(1)}", ", ".join(filter(None, kept)) or "nothing yet"))
+    return out
 
 
 def bundled(file: Path) -> set[str]:

@@ -1,5 +1,5 @@
-"""``misreward stages``: list a results root's stages, and carry finished ones (and unfinished
-policies' pieces) to another machine as one bundle file."""
+"""``misreward stages``: list a results root's stages, and carry finished ones (and the saved work
+of unfinished policies and reward models) to another machine as one bundle file."""
 
 from __future__ import annotations
 
@@ -7,15 +7,18 @@ from pathlib import Path
 
 
 def _list(args) -> None:
-    from misreward.stage_bundles import list_stages
+    from misreward.stage_bundles import list_stages, under_way
 
     infos = list_stages(args.root)
     for info in infos:
         built = f"{info.seconds:9.0f} s" if info.seconds is not None else "        — "
         print(f"{info.path:28s} {'finished' if info.finished else 'unfinished':10s} {info.bytes / 1e6:9.2f} MB {built}")
+    for path, kept in (going := under_way(args.root)):
+        print(f"{path:28s} {'under way':10s} saved: {kept}")
     done = [i for i in infos if i.finished]
     print(f"{len(done)} finished stages of {len(infos)}, {sum(i.bytes for i in done) / 1e6:.1f} MB, "
-          f"{sum(i.seconds or 0 for i in done) / 3600:.2f} h of recorded training or build time")
+          f"{sum(i.seconds or 0 for i in done) / 3600:.2f} h of recorded training or build time"
+          + (f"; {len(going)} under way with saved work (`stages export --pieces` carries it)" if going else ""))
 
 
 def _export(args) -> None:

@@ -9,7 +9,8 @@ weights, Adam state and step count; an ORPO member's discriminator state too), f
 buffer, and ``pieces.json``. A rerun after a kill loads every member at the last piece all of them finished and goes on from there.
 Within a PPO piece, every ``ROLLOUT_SAVE_SECONDS`` at a rollout that ended every env's episode
 (Feeding's and Itch Scratching's 200-step episodes divide the paper's 2,400-step rollouts),
-``rollout.pt`` and ``rollout.json`` keep each member's state there, and a rerun goes on from them to
+``rollout_STEP.pt`` and ``rollout.json`` keep each member's state there (the previous save is removed
+only once every member has the new one), and a rerun goes on from the last step all of them saved to
 the weights of an unbroken run: a 1M-step piece of hours loses minutes to a stop. A finished
 stage holds ``policy.pt`` (``population.stages.load_stage_policy``), ``metrics.json`` (wall time,
 steps/s of the policy and per core-second, the population size, learning curve of true returns)
@@ -39,7 +40,7 @@ from misreward.reward.orpo import save_final
 
 log = logging.getLogger("misreward")
 CURVE_POINTS = 10  # learning-curve points per piece
-ROLLOUT_FILE, ROLLOUT_RECORD = "rollout.pt", "rollout.json"  # a PPO member's state within a piece, and its step
+ROLLOUT_RECORD = "rollout.json"  # a PPO member's last saved step within a piece; its state: rollout_STEP.pt
 ROLLOUT_SAVE_SECONDS = 120.0
 REWARD_STATE = "reward_state"  # a piece's key for the state of a reward that trains with the policy (ORPO)
 
@@ -80,6 +81,10 @@ class Population(Backend):
             action = actor.act(obs, deterministic)
             return action[0] if np.ndim(obs) == 1 else action
         return act
+
+
+def rollout_file(pieces_dir: Path, num_timesteps: int) -> Path:
+    return Path(pieces_dir) / f"rollout_{num_timesteps:010d}.pt"
 
 
 def _member(job: PolicyJob) -> Member:
@@ -129,21 +134,25 @@ class _Pieces:
             m.reward_fn is not None and m.reward_fn.trains for m in self.population.members)
 
     def _saved_rollouts(self, k: int) -> list[dict] | None:
-        """Every member's saved state within piece ``k``, where all of them saved the same step of it."""
-        files = [job.pieces_dir / ROLLOUT_FILE for job in self.jobs]
-        if not any(f.exists() for f in files):
+        """Every member's saved state within piece ``k`` at the last step all of them saved."""
+        saved = [{int(f.stem.split("_")[1]): f for f in job.pieces_dir.glob("rollout_*.pt")} for job in self.jobs]
+        if not any(saved):
+            return None
+        common = set.intersection(*(set(files) for files in saved))
+        if not common:
+            log.warning("the members saved no common step of piece %d; training the piece from its start", k)
             return None
         try:
-            states = [torch.load(f, weights_only=True) for f in files]
-            steps = {(s["piece"], s["num_timesteps"]) for s in states}
+            states = [torch.load(files[max(common)], weights_only=True) for files in saved]
+            ok = all(s["piece"] == k and s["num_timesteps"] == max(common) for s in states)
         except (*LOAD_ERRORS, KeyError, TypeError) as e:
-            log.warning("cannot read a saved rollout of piece %d (%s); training the piece from its start", k, type(e).__name__)
-            return None
-        if len(steps) != 1 or next(iter(steps))[0] != k:
-            log.warning("the members' saved rollouts are of different steps or pieces; training piece %d from its start", k)
+            ok, states = False, type(e).__name__
+        if not ok:
+            log.warning("cannot use the saved rollouts of piece %d (%s); training the piece from its start", k,
+                        states if isinstance(states, str) else "of another piece or step")
             return None
         self.seconds = float(states[0].get("seconds", 0.0))
-        log.info("population goes on within piece %d from step %d of its members' saved rollouts", k, states[0]["num_timesteps"])
+        log.info("population goes on within piece %d from step %d of its members' saved rollouts", k, max(common))
         return states
 
     def piece(self, k: int, steps: int) -> list[dict]:
@@ -161,11 +170,15 @@ class _Pieces:
     def _save_rollouts(self, states, began: float) -> None:
         if time.time() - self.saved_at < ROLLOUT_SAVE_SECONDS:
             return
-        seconds = self.seconds + time.time() - began
-        for job, state in zip(self.jobs, states()):
-            with atomic_file(job.pieces_dir / ROLLOUT_FILE) as tmp:
+        seconds, states = self.seconds + time.time() - began, states()
+        for job, state in zip(self.jobs, states):
+            with atomic_file(rollout_file(job.pieces_dir, state["num_timesteps"])) as tmp:
                 torch.save({**state, "seconds": seconds}, tmp)
             write_json(job.pieces_dir / ROLLOUT_RECORD, {"piece": state["piece"], "num_timesteps": state["num_timesteps"]})
+        for job in self.jobs:  # only once every member has the new one: a kill before keeps a common step
+            for old in job.pieces_dir.glob("rollout_*.pt"):
+                if old != rollout_file(job.pieces_dir, states[0]["num_timesteps"]):
+                    old.unlink(missing_ok=True)
         self.saved_at = time.time()
 
     def save_state(self, i: int, pieces_dir: Path, k: int) -> None:
@@ -182,8 +195,8 @@ class _Pieces:
             self.state[REWARD_STATE] = reward.training_state()
         with atomic_file(path) as tmp:
             torch.save(self.state, tmp)
-        for name in (ROLLOUT_FILE, ROLLOUT_RECORD):  # the piece supersedes them
-            (Path(path).parent / name).unlink(missing_ok=True)
+        for old in [*Path(path).parent.glob("rollout_*.pt"), Path(path).parent / ROLLOUT_RECORD]:  # the piece supersedes them
+            old.unlink(missing_ok=True)
 
     def close(self) -> None:
         if self.bar is not None:
