@@ -2,7 +2,7 @@
 saved state ends with the weights, history and metrics of an unbroken training, for every sampler
 and with cross-validated folds; a state of other data, a damaged one or a crafted pickle is
 ignored (one warning) and training starts over; the pipeline's reward stage keeps it beside the
-stage until done, and a bundle carries it to another machine."""
+stage, and a bundle carries it to another machine, unfinished or as a finished reward's final state."""
 
 import json
 
@@ -107,7 +107,7 @@ def test_save_every_throttles_the_writes(tmp_path):
     assert len(json.loads((tmp_path / EPOCHS_FILE).read_text())) == 5  # only the fit's last epoch wrote, holding all five
 
 
-def test_the_reward_stage_keeps_its_state_beside_it_until_done_and_a_bundle_carries_it(tmp_path, monkeypatch):
+def test_the_reward_stage_keeps_its_state_beside_it_and_a_bundle_carries_it_unfinished_or_finished(tmp_path, monkeypatch):
     train, val = linear_data(12, 5), linear_data(4, 6)
     config = RewardConfig(hidden=(8,), lr=3e-2, batch_pairs=8, max_epochs=6)
 
@@ -130,7 +130,21 @@ def test_the_reward_stage_keeps_its_state_beside_it_until_done_and_a_bundle_carr
     assert import_stages(tmp_path / "b.tar.gz", tmp_path / "c").pieces == index["pieces"]
     carried = resumable_reward(tmp_path / "c" / "stages", stage_config, build)
     here = resumable_reward(stages, stage_config, build)
-    assert carried.name == here.name and not list((stages / "rewards").glob(".*.pieces"))  # removed once done
+    assert carried.name == here.name and under_way(tmp_path / "a") == []
     a, b = (RewardModel.load(d).state_dict() for d in (carried, here))
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert run_stage(stages, "rewards", stage_config, lambda out: 1 / 0) == here  # finished: reused, not rebuilt
+
+    # Finished, it travels as its final state when the bundle leaves the stage out; rebuilt from it, no epoch runs.
+    assert export_stages(tmp_path / "a", tmp_path / "all.tar.gz", pieces=True)["pieces"] == []  # the stage itself went
+    slim = export_stages(tmp_path / "a", tmp_path / "slim.tar.gz", hashes=("none",), pieces=True)
+    assert slim["pieces"] == [f"rewards/{pieces.name}"] and slim["stages"] == []
+    import_stages(tmp_path / "slim.tar.gz", tmp_path / "d")
+    calls = []
+    with monkeypatch.context() as m:
+        real = reward_train.evaluate
+        m.setattr(reward_train, "evaluate", lambda model, data: calls.append(1) or real(model, data))
+        rebuilt = resumable_reward(tmp_path / "d" / "stages", stage_config, build)
+    assert len(calls) == 2  # the final train and val metrics only: no epoch trained
+    c = RewardModel.load(rebuilt).state_dict()
+    assert all(torch.equal(a[k], c[k]) for k in a) and (rebuilt / "metrics.json").read_text() == (here / "metrics.json").read_text()

@@ -112,11 +112,12 @@ def stage_seconds(directory: Path) -> float | None:
         return None
 
 
-def _pieces_dirs(root: Path) -> list[Path]:
-    """The pieces folders of policies and rewards not finished yet (a finished policy keeps its pieces inside)."""
+def _pieces_dirs(root: Path, finished_rewards: bool = False) -> list[Path]:
+    """The pieces folders of policies and rewards not finished yet (a finished policy keeps its
+    pieces inside); with ``finished_rewards``, also finished rewards' final training states."""
     return [d for d in sorted(_stages_dir(root).glob("*/.*.pieces"))
-            if d.is_dir() and (m := _PIECES.fullmatch(d.name)) and not is_done(d.parent / m.group(1))
-            and any((d / name).exists() for name in _PROGRESS)]
+            if d.is_dir() and (m := _PIECES.fullmatch(d.name)) and any((d / name).exists() for name in _PROGRESS)
+            and (not is_done(d.parent / m.group(1)) or (finished_rewards and d.parent.name == "rewards"))]
 
 
 def under_way(root: Path) -> list[tuple[str, str]]:
@@ -159,7 +160,8 @@ def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: t
                   pieces: bool = False, not_in: tuple[Path, ...] = ()) -> dict:
     """Pack ``root``'s finished stages (only ``kinds`` / hashes starting with one of ``hashes``
     where given; none a bundle in ``not_in`` holds) into ``file``; with ``pieces``, also the pieces
-    of its unfinished policies and rewards. Each stage is verified with digests first; a damaged one is
+    of its unfinished policies and rewards, and the final training state of each finished reward
+    not bundled as a stage. Each stage is verified with digests first; a damaged one is
     refused (one line naming it). Returns the bundle's index."""
     root, file = Path(root), Path(file)
     infos = list_stages(root)
@@ -176,7 +178,10 @@ def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: t
         problem = stage_problem(info.directory, digests=True)
         check(problem is None, f"stage {info.path} under {root / STAGES} fails verification ({problem}); "
                                f"rerun the run or study that made it, or leave it out with --kind / --hash")
-    loose = _pieces_dirs(root) if pieces else []
+    # a finished reward left out travels as its final training state: a rerun rebuilds the stage from it in
+    # seconds, without its reward-learning data (6 MB a Feeding L reward, 0.2 MB its state)
+    exported = {info.path for info in chosen}
+    loose = [d for d in _pieces_dirs(root, finished_rewards=True) if f"{d.parent.name}/{d.name[1:13]}" not in exported] if pieces else []
     index = {"format": FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "misreward": _version(),
              "stages": [{"path": info.path, "bytes": info.bytes} for info in chosen],
              "pieces": [f"{d.parent.name}/{d.name}" for d in loose]}

@@ -12,7 +12,6 @@ trained during RL).
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -181,13 +180,11 @@ def reward_stage(root: Path, cfg: PipelineConfig, dataset_dir: Path, feature_set
 
 def resumable_reward(root: Path, config: dict, build) -> Path:
     """``run_stage`` for a reward stage whose ``build(out, resume)`` trains with ``resume``
-    (``train_reward``), a folder beside the stage (``.HASH.pieces``) that keeps the training state
-    until the stage is done: a rerun after an interruption goes on from it."""
+    (``train_reward``), a folder beside the stage (``.HASH.pieces``) that keeps the training state:
+    a rerun after an interruption goes on from it. It stays once the stage is done, its final
+    state a stage bundle can carry instead of the stage (``stage_bundles``), to rebuild it from."""
     final = stage_dir(root, "rewards", config)
-    resume = final.parent / f".{final.name}.pieces"
-    directory = run_stage(root, "rewards", config, lambda out: build(out, resume))
-    shutil.rmtree(resume, ignore_errors=True)  # only an unfinished training goes on from it
-    return directory
+    return run_stage(root, "rewards", config, lambda out: build(out, final.parent / f".{final.name}.pieces"))
 
 
 def ensemble_stage(root: Path, task: str, dataset_dir: Path, member_dirs: list[Path]) -> Path:
