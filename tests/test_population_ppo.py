@@ -17,6 +17,7 @@ from stable_baselines3.common.logger import configure
 from misreward.artifacts import read_json
 from misreward.errors import MisrewardError
 from misreward.policy import backends
+from misreward.policy.backends import population as population_backend
 from misreward.policy.backends.population import ROLLOUT_RECORD, rollout_file
 from misreward.policy.config import PolicyJob, RLConfig
 from misreward.progress import Progress
@@ -266,11 +267,14 @@ def test_a_ppo_piece_stopped_between_rollouts_goes_on_to_the_unbroken_weights(ca
         assert torch.equal(_state(resumed, i), _state(unbroken, i))
     # a state whose envs do not reset as recorded (another task version) trains the piece from its start
     bad = [{**s, "envs": {**s["envs"], "obs": s["envs"]["obs"] + 1}} for s in saved[-1]]
-    fresh, stepped = Population("feeding", settings, members(), 1), []
-    with caplog.at_level("WARNING", "misreward"):
-        fresh.train(800, piece=1, resume=bad, progress=stepped.append)
-    assert sum(stepped) == 800 and "training the piece from its start" in caplog.text
-    assert torch.equal(_state(fresh, 0), _state(unbroken, 0))
+    broken = [{**s, "envs": None, "agent": {}} for s in saved[-1]]  # loads, but is no state: the same, one warning
+    for state, why in [(bad, "does not reset its environments"), (broken, "is unusable (TypeError)")]:
+        fresh, stepped = Population("feeding", settings, members(), 1), []
+        caplog.clear()
+        with caplog.at_level("WARNING", "misreward"):
+            fresh.train(800, piece=1, resume=state, progress=stepped.append)
+        assert sum(stepped) == 800 and why in caplog.text and "training the piece from its start" in caplog.text
+        assert torch.equal(_state(fresh, 0), _state(unbroken, 0))
 
 
 def test_no_save_point_where_a_rollout_does_not_end_every_episode():
@@ -301,7 +305,7 @@ def test_a_sigkilled_ppo_stage_goes_on_within_its_one_piece_and_a_bundle_carries
     assert sorted(under_way(root)) == sorted((f"policies/{job.directory.name}", f"{t:,} env steps") for job, t in zip(jobs, steps))
     # as a kill between two members' saves leaves them: member 0 a step ahead, its previous save still kept
     (saved,) = jobs[0].pieces_dir.glob("rollout_*.pt")
-    shutil.copy(saved, rollout_file(jobs[0].pieces_dir, max(steps) + 200))
+    shutil.copy(saved, rollout_file(jobs[0].pieces_dir, 0, max(steps) + 200))
     index = export_stages(root, tmp_path / "b.tar.gz", pieces=True)
     assert sorted(index["pieces"]) == sorted(f"policies/{job.pieces_dir.name}" for job in jobs)
     import_stages(tmp_path / "b.tar.gz", tmp_path / "carried")
@@ -314,3 +318,29 @@ def test_a_sigkilled_ppo_stage_goes_on_within_its_one_piece_and_a_bundle_carries
         for a, b in zip(again, unbroken):
             assert a.name == b.name and torch.equal(_policy(a), _policy(b))
         assert not list((where / "stages" / "policies").glob(".*.pieces"))
+
+
+def test_a_kill_while_the_members_save_a_piece_goes_on_from_their_common_rollout(tmp_path, monkeypatch):
+    kwargs = {**TINY, "n_steps": 200, "batch_size": 50, "n_epochs": 1}
+    rl = RLConfig("ppo", 1000, 1, kwargs, chunk_steps=400, backend="population")  # pieces of 400, 400, 200
+    unbroken = backends.train([PolicyJob(tmp_path / "unbroken", "feeding", rl, s) for s in (0, 1)])
+    monkeypatch.setattr(population_backend, "ROLLOUT_SAVE_SECONDS", 0.0)
+    real = population_backend._Pieces.save_piece
+
+    def save_piece(self, i, path):  # killed as member 1 saves piece 1: member 0 has it, member 1 not
+        if i == 1 and path.name == "piece_001.pt":
+            raise Stopped
+        real(self, i, path)
+    jobs = [PolicyJob(tmp_path / "killed", "feeding", rl, s) for s in (0, 1)]
+    with monkeypatch.context() as m:
+        m.setattr(population_backend._Pieces, "save_piece", save_piece)
+        with pytest.raises(Stopped):
+            backends.train(jobs)
+    assert (jobs[0].pieces_dir / "piece_001.pt").exists() and not (jobs[1].pieces_dir / "piece_001.pt").exists()
+    stepped = []
+    monkeypatch.setattr(Progress, "update", lambda self, n=1: stepped.append(n))
+    again = backends.train(jobs)
+    assert sum(stepped) == 400  # piece 1 from its saved step 600, then piece 2
+    for a, b in zip(again, unbroken):
+        assert torch.equal(_policy(a), _policy(b))
+        assert not [f.name for f in (a / "pieces").iterdir() if f.name.startswith(("rollout", "."))]

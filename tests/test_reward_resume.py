@@ -5,11 +5,13 @@ ignored (one warning) and training starts over; the pipeline's reward stage keep
 stage, and a bundle carries it to another machine, unfinished or as a finished reward's final state."""
 
 import json
+import tarfile
 
 import pytest
 import torch
 
 from misreward.artifacts import run_stage
+from misreward.errors import MisrewardError
 from misreward.pipeline.stages import resumable_reward
 from misreward.reward import train as reward_train
 from misreward.reward.model import RewardModel
@@ -87,17 +89,25 @@ def test_a_state_of_other_data_a_damaged_or_a_crafted_one_starts_over(tmp_path, 
         with pytest.raises(Killed):
             train_reward(train, val, NAMES, config, seed=1, resume=tmp_path, save_every=0)
     marker = tmp_path / "RAN"
-    for what, damage in [("other data, config or seed", None),
+    good = torch.load(tmp_path / TRAINING_FILE, weights_only=True)
+
+    def keyed(**change):  # the right key, a state that does not fit: loads, then fails as it is applied
+        return lambda p: torch.save({**good, "fits": {0: {**good["fits"][0], **change}}}, p)
+    for what, damage in [("of fit 0 is unusable (RuntimeError)", keyed(model={"net.0.weight": torch.zeros(1)})),
+                         ("is no training state", keyed(history=0)),
+                         ("of fit 0 is unusable (TypeError)", keyed(rng="x")),
+                         ("other data, config or seed", None),
                          ("unreadable (UnpicklingError)", lambda p: torch.save({"key": Payload(marker)}, p)),
                          ("unreadable", lambda p: p.write_bytes(p.read_bytes()[:40]))]:
         if damage:
             damage(tmp_path / TRAINING_FILE)
         caplog.clear()
+        seed = 1 if what.startswith(("of fit", "is no")) else 2  # the keyed ones must match seed 1's key
         with caplog.at_level("WARNING", "misreward"):
-            fresh = train_reward(train, val, NAMES, config, seed=2, resume=tmp_path, save_every=0)
+            fresh = train_reward(train, val, NAMES, config, seed=seed, resume=tmp_path, save_every=0)
         (line,) = [r.getMessage() for r in caplog.records]
         assert what in line and "training from the start" in line and not marker.exists()
-        same(fresh, train_reward(train, val, NAMES, config, seed=2))
+        same(fresh, train_reward(train, val, NAMES, config, seed=seed))
 
 
 def test_save_every_throttles_the_writes(tmp_path):
@@ -137,8 +147,13 @@ def test_the_reward_stage_keeps_its_state_beside_it_and_a_bundle_carries_it_unfi
 
     # Finished, it travels as its final state when the bundle leaves the stage out; rebuilt from it, no epoch runs.
     assert export_stages(tmp_path / "a", tmp_path / "all.tar.gz", pieces=True)["pieces"] == []  # the stage itself went
-    slim = export_stages(tmp_path / "a", tmp_path / "slim.tar.gz", hashes=("none",), pieces=True)
+    (pieces / ".training.pt.abc.tmp").write_bytes(b"half")  # a killed save's leftover: never packed
+    with pytest.raises(MisrewardError, match="nothing to export"):  # the states follow the stages chosen, no more
+        export_stages(tmp_path / "a", tmp_path / "none.tar.gz", hashes=("none",), pieces=True, reward_states=True)
+    slim = export_stages(tmp_path / "a", tmp_path / "slim.tar.gz", kinds=("rewards",), pieces=True, reward_states=True)
     assert slim["pieces"] == [f"rewards/{pieces.name}"] and slim["stages"] == []
+    with tarfile.open(tmp_path / "slim.tar.gz") as tar:
+        assert not [n for n in tar.getnames() if n.endswith(".tmp")]
     import_stages(tmp_path / "slim.tar.gz", tmp_path / "d")
     calls = []
     with monkeypatch.context() as m:

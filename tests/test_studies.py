@@ -151,9 +151,14 @@ def test_plan_counts_shared_stages_once_and_sees_the_cache(root, tmp_path, capsy
     pieces = expert.directory.parent / f".{expert.directory.name}.pieces"
     pieces.mkdir(parents=True)
     (pieces / "pieces.json").write_text(json.dumps([{"steps": 500, "num_timesteps": 500, "seconds": 1.0}]))
+    reward = tmp_path / "stages" / "rewards" / f".{sorted(fresh.rewards)[0]}.pieces"  # a reward's saved epochs
+    reward.mkdir(parents=True)
+    (reward / "training.json").write_text(json.dumps([{"fit": 0, "epoch": 1}]))
+    # a PPO member within its piece: its rollout's steps count, not its (no) finished pieces
+    (pieces / "rollout.json").write_text(json.dumps({"piece": 1, "num_timesteps": 800}))
     partly = plan_configs(tmp_path / "stages", configs)
-    assert partly.steps_left() == {("reacher", "sac"): 3 * 1500 - 500}
-    assert "(1 partly)" in partly.lines(tmp_path / "stages")[0]
+    assert partly.steps_left() == {("reacher", "sac"): 3 * 1500 - 800}
+    assert "(1 partly)" in partly.lines(tmp_path / "stages")[0] and "0 trained (1 more partly)" in partly.lines(tmp_path / "stages")[0]
     # The distractors test above trained exactly these stages under root.
     cached = plan_configs(root / "stages", configs)
     assert all(p.done for p in cached.policies.values()) and all(cached.rewards.values())

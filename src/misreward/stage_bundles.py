@@ -34,8 +34,9 @@ _KIND = re.compile(r"[a-z][a-z0-9_]*")
 _HASH = re.compile(r"[0-9a-f]{12}")
 _PIECES = re.compile(r"\.([0-9a-f]{12})\.pieces")
 # a policy's pieces, buffers and state within a piece (rollout.*); a reward's training state (training.*)
-_PIECE_FILE = re.compile(r"piece_\d{3}\.pt|replay_buffer_\d{3}\.npz|pieces\.json|rollout_\d{10}\.pt|rollout\.json|training\.(pt|json)")
+_PIECE_FILE = re.compile(r"piece_\d{3}\.pt|replay_buffer_\d{3}\.npz|pieces\.json|rollout_\d{3}_\d{10}\.pt|rollout\.json|training\.(pt|json)")
 _PROGRESS = ("pieces.json", "rollout.json", "training.json")  # what an unfinished stage's pieces folder records
+REWARD_STATE = "training.pt"  # a reward's training state (``reward.train.TRAINING_FILE``), final once its stage is done
 # A user reward's stage names a Python callable or holds a TorchScript file that reading it runs:
 # code, so it is never bundled; `misreward check` rebuilds it from the reward itself.
 UNCARRIED = {"user_rewards"}
@@ -112,12 +113,11 @@ def stage_seconds(directory: Path) -> float | None:
         return None
 
 
-def _pieces_dirs(root: Path, finished_rewards: bool = False) -> list[Path]:
-    """The pieces folders of policies and rewards not finished yet (a finished policy keeps its
-    pieces inside); with ``finished_rewards``, also finished rewards' final training states."""
+def _pieces_dirs(root: Path) -> list[Path]:
+    """The pieces folders of policies and rewards not finished yet (a finished policy keeps its pieces inside)."""
     return [d for d in sorted(_stages_dir(root).glob("*/.*.pieces"))
-            if d.is_dir() and (m := _PIECES.fullmatch(d.name)) and any((d / name).exists() for name in _PROGRESS)
-            and (not is_done(d.parent / m.group(1)) or (finished_rewards and d.parent.name == "rewards"))]
+            if d.is_dir() and (m := _PIECES.fullmatch(d.name)) and not is_done(d.parent / m.group(1))
+            and any((d / name).exists() for name in _PROGRESS)]
 
 
 def under_way(root: Path) -> list[tuple[str, str]]:
@@ -157,11 +157,13 @@ def _open(file: Path) -> tarfile.TarFile:
 
 
 def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: tuple[str, ...] = (),
-                  pieces: bool = False, not_in: tuple[Path, ...] = ()) -> dict:
+                  pieces: bool = False, not_in: tuple[Path, ...] = (), reward_states: bool = False) -> dict:
     """Pack ``root``'s finished stages (only ``kinds`` / hashes starting with one of ``hashes``
     where given; none a bundle in ``not_in`` holds) into ``file``; with ``pieces``, also the pieces
-    of its unfinished policies and rewards, and the final training state of each finished reward
-    not bundled as a stage. Each stage is verified with digests first; a damaged one is
+    of its unfinished policies and rewards; with ``reward_states``, each chosen finished reward that
+    kept its final training state travels as that state instead of its stage (a rerun rebuilds the
+    stage from it in seconds; a Feeding L reward's 0.2 MB against 6 MB). Only the files a pieces
+    folder may hold are packed (no temporary file of a killed write). Each stage is verified with digests first; a damaged one is
     refused (one line naming it). Returns the bundle's index."""
     root, file = Path(root), Path(file)
     infos = list_stages(root)
@@ -178,10 +180,10 @@ def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: t
         problem = stage_problem(info.directory, digests=True)
         check(problem is None, f"stage {info.path} under {root / STAGES} fails verification ({problem}); "
                                f"rerun the run or study that made it, or leave it out with --kind / --hash")
-    # a finished reward left out travels as its final training state: a rerun rebuilds the stage from it in
-    # seconds, without its reward-learning data (6 MB a Feeding L reward, 0.2 MB its state)
-    exported = {info.path for info in chosen}
-    loose = [d for d in _pieces_dirs(root, finished_rewards=True) if f"{d.parent.name}/{d.name[1:13]}" not in exported] if pieces else []
+    states = [info.directory.parent / f".{info.hash}.pieces" for info in chosen if reward_states and info.kind == "rewards"]
+    states = [d for d in states if (d / REWARD_STATE).is_file()]
+    chosen = [info for info in chosen if info.directory.parent / f".{info.hash}.pieces" not in states]
+    loose = (_pieces_dirs(root) if pieces else []) + states
     index = {"format": FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "misreward": _version(),
              "stages": [{"path": info.path, "bytes": info.bytes} for info in chosen],
              "pieces": [f"{d.parent.name}/{d.name}" for d in loose]}
@@ -191,8 +193,10 @@ def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: t
         member = tarfile.TarInfo(INDEX)
         member.size, member.mtime = len(data), int(time.time())
         tar.addfile(member, io.BytesIO(data))
-        for directory in [info.directory for info in chosen] + loose:
+        for directory in [info.directory for info in chosen]:
             tar.add(directory, arcname=f"{STAGES}/{directory.parent.name}/{directory.name}", filter=_plain)
+        for directory in loose:
+            tar.add(directory, arcname=f"{STAGES}/{directory.parent.name}/{directory.name}", filter=_piece)
     return index
 
 
@@ -203,6 +207,13 @@ def _plain(member: tarfile.TarInfo) -> tarfile.TarInfo | None:
     member.uid = member.gid = 0
     member.uname = member.gname = ""
     return member
+
+
+def _piece(member: tarfile.TarInfo) -> tarfile.TarInfo | None:
+    """A pieces folder's own files (``_PIECE_FILE``), without what a killed write left."""
+    if member.isfile() and not _PIECE_FILE.fullmatch(PurePosixPath(member.name).name):
+        return None
+    return _plain(member)
 
 
 def _version() -> str:

@@ -24,7 +24,8 @@ def _list(args) -> None:
 def _export(args) -> None:
     from misreward.stage_bundles import export_stages
 
-    index = export_stages(args.root, args.file, tuple(args.kind), tuple(args.hash), args.pieces, tuple(args.not_in))
+    index = export_stages(args.root, args.file, tuple(args.kind), tuple(args.hash), args.pieces, tuple(args.not_in),
+                          args.reward_states)
     size = sum(s["bytes"] for s in index["stages"])
     print(f"exported {len(index['stages'])} stages ({size / 1e6:.1f} MB before compression)"
           + (f" and the pieces of {len(index['pieces'])} unfinished stages" if index["pieces"] else "")
@@ -50,6 +51,9 @@ def add_commands(sub) -> None:
     ex.add_argument("--kind", action="append", default=[], help="only stages of this kind (policies, rewards, ...); repeatable")
     ex.add_argument("--hash", action="append", default=[], help="only stages whose hash starts so; repeatable")
     ex.add_argument("--pieces", action="store_true", help="also the resumable pieces of policies and reward models not finished yet")
+    ex.add_argument("--reward-states", action="store_true",
+                    help="finished reward models as their final training state, from which the rerun rebuilds each "
+                         "in seconds (0.2 MB against 6 MB for a Feeding L reward), where they kept one")
     ex.add_argument("--not-in", action="append", default=[], type=Path, metavar="BUNDLE",
                     help="leave out the stages this bundle holds (to export only what is new); repeatable")
     ex.set_defaults(func=_export)

@@ -63,9 +63,13 @@ class Plan:
     def lines(self, stages: Path, workers: int = 1) -> list[str]:
         todo = [p for p in self.policies.values() if not p.done]
         partly = sum(p.steps_done > 0 for p in todo)
+        # a reward still training keeps its epochs beside its stage (``train_reward``'s resume)
+        rewards_partly = sum(not done and (Path(stages) / "rewards" / f".{name}.pieces" / "training.json").exists()
+                             for name, done in self.rewards.items())
         out = [f"{len(self.policies)} RL policies: {len(self.policies) - len(todo)} trained, {len(todo)} to train"
                + (f" ({partly} partly)" if partly else "")
-               + f"; {len(self.rewards)} reward models: {sum(self.rewards.values())} trained"]
+               + f"; {len(self.rewards)} reward models: {sum(self.rewards.values())} trained"
+               + (f" ({rewards_partly} more partly)" if rewards_partly else "")]
         by_role: dict[str, int] = {}
         for p in todo:
             by_role[p.role] = by_role.get(p.role, 0) + 1

@@ -27,7 +27,8 @@ for that many epochs; ``val`` is only reported.
 ``resume=DIR`` saves the training state (weights, optimiser, random generators, early-stopping
 bookkeeping, each finished fold) to ``DIR/training.pt`` at most every ``save_every`` seconds and
 after each fit, and a rerun with the same data, config and seed goes on from it: the per-pair L
-rewards train for hours, and a stop then loses at most ``save_every`` seconds. A resumed training
+rewards train for an hour, and a stop then loses the epoch under way and at most ``save_every``
+seconds more. A resumed training
 ends with the weights of an unbroken one (tested).
 """
 
@@ -39,7 +40,6 @@ import hashlib
 import json
 import logging
 import math
-import os
 import re
 import time
 from dataclasses import asdict, dataclass, field, fields
@@ -51,7 +51,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from misreward.artifacts import write_json
+from misreward.artifacts import atomic_file, write_json
 from misreward.errors import MisrewardError, check
 from misreward.progress import Progress
 from misreward.reward.model import RewardModel
@@ -183,7 +183,7 @@ def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[s
     check_folds(config.folds, len(train.features))
     if init is None:
         check_reward_memory(config.hidden, train.features.shape[2], int(train.lengths.sum()))
-    saver = TrainingState(resume, _training_key(train, val, config, seed, init), save_every)
+    saver = TrainingState(resume, _training_key(train, val, config, seed, init) if resume else "", save_every)
     with torch_threads(), flushed_denormals():
         model, metrics = _train_reward(train, val, feature_names, config, seed, init, saver)
     diverged = [what for what, bad in (
@@ -227,20 +227,14 @@ def _fit(train, val, feature_names, config, seed, init, epochs=None, saver=None,
     ``max_epochs`` with early stopping (the best-validation weights). ``saver`` keeps its state as
     fit number ``fit`` (a fold's, or the final one) and puts back a saved one.
     -> (model, history, best epoch)"""
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)
-    model = copy.deepcopy(init) if init is not None else _fresh_model(train, feature_names, config)
     saved = saver.state(fit) if saver else None
-    if saved:
-        model.load_state_dict(saved["model"])
-    runner = _epoch_runner(model, train, config)
-    best, best_state, best_epoch, stale, history, stopped = float("inf"), copy.deepcopy(model.state_dict()), 0, 0, [], False
-    if saved:
-        runner.load(saved["optimizer"])
-        rng.bit_generator.state = saved["rng"]
-        torch.set_rng_state(saved["torch_rng"])
-        best, best_state, best_epoch, stale, history, stopped = (saved[k] for k in (
-            "best", "best_state", "best_epoch", "stale", "history", "stopped"))
+    try:
+        model, runner, rng, (best, best_state, best_epoch, stale, history, stopped) = _fit_start(
+            train, feature_names, config, seed, init, saved)
+    except (KeyError, TypeError, ValueError, IndexError, RuntimeError, AttributeError) as e:  # a state that loaded but does not fit
+        log.warning("reward training state %s of fit %d is unusable (%s); training from the start", saver.path, fit, type(e).__name__)
+        model, runner, rng, (best, best_state, best_epoch, stale, history, stopped) = _fit_start(
+            train, feature_names, config, seed, init, None)
     n_epochs = epochs or config.max_epochs
     with Progress(n_epochs - len(history), "reward model", "epoch") as bar:
         for epoch in range(len(history) + 1, n_epochs + 1):
@@ -267,6 +261,27 @@ def _fit(train, val, feature_names, config, seed, init, epochs=None, saver=None,
         model.load_state_dict(best_state)
     model.eval()
     return model, history, best_epoch
+
+
+def _fit_start(train, feature_names, config, seed, init, saved):
+    """A fit's model, epoch runner, generator and early-stopping bookkeeping, fresh or as ``saved``."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    model = copy.deepcopy(init) if init is not None else _fresh_model(train, feature_names, config)
+    if saved:
+        model.load_state_dict(saved["model"])
+    runner = _epoch_runner(model, train, config)
+    state = float("inf"), copy.deepcopy(model.state_dict()), 0, 0, [], False
+    if saved:
+        runner.load(saved["optimizer"])
+        rng.bit_generator.state = saved["rng"]
+        torch.set_rng_state(saved["torch_rng"])
+        best_state, history = saved["best_state"], saved["history"]
+        if not (isinstance(history, list) and all(isinstance(h, dict) and "epoch" in h for h in history)
+                and {k: v.shape for k, v in best_state.items()} == {k: v.shape for k, v in model.state_dict().items()}):
+            raise ValueError("a saved state of another shape")
+        state = (float(saved["best"]), best_state, int(saved["best_epoch"]), int(saved["stale"]), history, bool(saved["stopped"]))
+    return model, runner, rng, state
 
 
 def _cross_validate(train, feature_names, config, seed, init, saver=None) -> dict:
@@ -331,15 +346,18 @@ class TrainingState:
     def _read(self) -> None:
         try:
             saved = torch.load(self.path, weights_only=True)
-            ok = (isinstance(saved, dict) and saved.get("key") == self.key and isinstance(saved.get("fits"), dict)
-                  and all(isinstance(f, dict) and _STATE_KEYS <= f.keys() for f in saved["fits"].values()))
-            why = "of other data, config or seed"
+            keyed = isinstance(saved, dict) and saved.get("key") == self.key
+            ok = (keyed and isinstance(saved.get("fits"), dict)
+                  and all(isinstance(k, int) and isinstance(f, dict) and _STATE_KEYS <= f.keys()
+                          and isinstance(f["history"], list) for k, f in saved["fits"].items()))
+            why = "no training state" if keyed else "of other data, config or seed"
+            seconds = float(saved.get("seconds", 0.0)) if ok else 0.0
         except Exception as e:  # noqa: BLE001 - a truncated or crafted file: every failure means start over
             ok, why = False, f"unreadable ({type(e).__name__})"
         if not ok:
             log.warning("reward training state %s is %s; training from the start", self.path, why)
             return
-        self.fits, self.seconds = saved["fits"], float(saved.get("seconds", 0.0))
+        self.fits, self.seconds = saved["fits"], seconds
         log.info("reward training goes on from %s (%d epochs saved)", self.path, self.n_epochs())
 
     def n_epochs(self) -> int:
@@ -353,10 +371,8 @@ class TrainingState:
         self.fits[fit] = state
         if self.path is None or not (final or time.time() - self._last >= self.every):
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-        torch.save({"key": self.key, "fits": self.fits, "seconds": self.seconds + time.time() - self._began}, tmp)
-        os.replace(tmp, self.path)
+        with atomic_file(self.path) as tmp:
+            torch.save({"key": self.key, "fits": self.fits, "seconds": self.seconds + time.time() - self._began}, tmp)
         write_json(self.path.parent / EPOCHS_FILE, [{"fit": k, "epoch": h["epoch"]} for k, f in sorted(self.fits.items())
                                                     for h in f["history"]])
         self._last = time.time()

@@ -9,8 +9,8 @@ weights, Adam state and step count; an ORPO member's discriminator state too), f
 buffer, and ``pieces.json``. A rerun after a kill loads every member at the last piece all of them finished and goes on from there.
 Within a PPO piece, every ``ROLLOUT_SAVE_SECONDS`` at a rollout that ended every env's episode
 (Feeding's and Itch Scratching's 200-step episodes divide the paper's 2,400-step rollouts),
-``rollout_STEP.pt`` and ``rollout.json`` keep each member's state there (the previous save is removed
-only once every member has the new one), and a rerun goes on from the last step all of them saved to
+``rollout_PIECE_STEP.pt`` and ``rollout.json`` keep each member's state there (the previous save is
+removed only once every member has the new one), and a rerun goes on from the last step all of them saved to
 the weights of an unbroken run: a 1M-step piece of hours loses minutes to a stop. A finished
 stage holds ``policy.pt`` (``population.stages.load_stage_policy``), ``metrics.json`` (wall time,
 steps/s of the policy and per core-second, the population size, learning curve of true returns)
@@ -83,8 +83,8 @@ class Population(Backend):
         return act
 
 
-def rollout_file(pieces_dir: Path, num_timesteps: int) -> Path:
-    return Path(pieces_dir) / f"rollout_{num_timesteps:010d}.pt"
+def rollout_file(pieces_dir: Path, piece: int, num_timesteps: int) -> Path:
+    return Path(pieces_dir) / f"rollout_{piece:03d}_{num_timesteps:010d}.pt"
 
 
 def _member(job: PolicyJob) -> Member:
@@ -134,8 +134,9 @@ class _Pieces:
             m.reward_fn is not None and m.reward_fn.trains for m in self.population.members)
 
     def _saved_rollouts(self, k: int) -> list[dict] | None:
-        """Every member's saved state within piece ``k`` at the last step all of them saved."""
-        saved = [{int(f.stem.split("_")[1]): f for f in job.pieces_dir.glob("rollout_*.pt")} for job in self.jobs]
+        """Every member's saved state within piece ``k`` at the last step all of them saved (a
+        state of another piece, left by a kill as that piece ended, is no state of this one)."""
+        saved = [{int(f.stem.split("_")[2]): f for f in job.pieces_dir.glob(f"rollout_{k:03d}_*.pt")} for job in self.jobs]
         if not any(saved):
             return None
         common = set.intersection(*(set(files) for files in saved))
@@ -144,14 +145,14 @@ class _Pieces:
             return None
         try:
             states = [torch.load(files[max(common)], weights_only=True) for files in saved]
-            ok = all(s["piece"] == k and s["num_timesteps"] == max(common) for s in states)
+            ok = all(isinstance(s, dict) and s.get("piece") == k and s.get("num_timesteps") == max(common) for s in states)
+            self.seconds = float(states[0].get("seconds", 0.0)) if ok else 0.0
         except (*LOAD_ERRORS, KeyError, TypeError) as e:
             ok, states = False, type(e).__name__
         if not ok:
             log.warning("cannot use the saved rollouts of piece %d (%s); training the piece from its start", k,
                         states if isinstance(states, str) else "of another piece or step")
             return None
-        self.seconds = float(states[0].get("seconds", 0.0))
         log.info("population goes on within piece %d from step %d of its members' saved rollouts", k, max(common))
         return states
 
@@ -171,13 +172,14 @@ class _Pieces:
         if time.time() - self.saved_at < ROLLOUT_SAVE_SECONDS:
             return
         seconds, states = self.seconds + time.time() - began, states()
+        piece, step = states[0]["piece"], states[0]["num_timesteps"]
         for job, state in zip(self.jobs, states):
-            with atomic_file(rollout_file(job.pieces_dir, state["num_timesteps"])) as tmp:
+            with atomic_file(rollout_file(job.pieces_dir, piece, step)) as tmp:
                 torch.save({**state, "seconds": seconds}, tmp)
-            write_json(job.pieces_dir / ROLLOUT_RECORD, {"piece": state["piece"], "num_timesteps": state["num_timesteps"]})
+            write_json(job.pieces_dir / ROLLOUT_RECORD, {"piece": piece, "num_timesteps": step})
         for job in self.jobs:  # only once every member has the new one: a kill before keeps a common step
             for old in job.pieces_dir.glob("rollout_*.pt"):
-                if old != rollout_file(job.pieces_dir, states[0]["num_timesteps"]):
+                if old != rollout_file(job.pieces_dir, piece, step):
                     old.unlink(missing_ok=True)
         self.saved_at = time.time()
 
@@ -195,8 +197,8 @@ class _Pieces:
             self.state[REWARD_STATE] = reward.training_state()
         with atomic_file(path) as tmp:
             torch.save(self.state, tmp)
-        for old in [*Path(path).parent.glob("rollout_*.pt"), Path(path).parent / ROLLOUT_RECORD]:  # the piece supersedes them
-            old.unlink(missing_ok=True)
+        # the piece's rollouts stay until the next piece's first save or the landing: a kill while
+        # the members save this piece must not leave one of them without a step in common
 
     def close(self) -> None:
         if self.bar is not None:
@@ -213,7 +215,7 @@ def _land(job: PolicyJob, rl: RLConfig, records: list[dict]) -> None:
         if REWARD_STATE in last:  # D as RL left it, and the log of its updates
             save_final(last[REWARD_STATE], out)
         if n > 1:  # the stage keeps its pieces (the policy after each chunk), not their buffers
-            shutil.copytree(pieces_dir, out / "pieces", ignore=shutil.ignore_patterns("*.npz"))
+            shutil.copytree(pieces_dir, out / "pieces", ignore=shutil.ignore_patterns("*.npz", "rollout*", ".*"))
         seconds = sum(r["seconds"] for r in records)
         write_json(out / "metrics.json", {
             "seconds": seconds, "steps_per_second": rl.steps / seconds, "config": rl, "backend": "population",

@@ -110,3 +110,5 @@ class PopulationAgent(nn.Module):
                     self.optimizers[opt].state[p] = {"step": states[0][f"{opt}.step"].clone(),
                                                      "exp_avg": state[f"{name}.exp_avg"].clone(),
                                                      "exp_avg_sq": state[f"{name}.exp_avg_sq"].clone()}
+                elif opt is not None:  # saved before its first step: no moments yet
+                    self.optimizers[opt].state.pop(p, None)

@@ -235,20 +235,24 @@ class Population:
 
     def _train(self, steps: int, piece: int, progress, resume, checkpoint) -> list[list]:
         s, k, n, act_dim = self.settings, len(self.members), self.n_envs, len(self.low)
-        gens = [generator(m.seed, piece, 1) for m in self.members]  # action noise
-        rngs = [np.random.default_rng([m.seed, piece, 2]) for m in self.members]  # minibatch order
-        envs = MemberEnvs(self.task, self.members, n, piece)
         buffer = self.buffer = RolloutBuffer(s.n_steps, k, n, self.obs_dim, act_dim)
         episode_start, end = np.ones((k, n), np.float32), self.num_timesteps + steps
+        gens, rngs, envs = self._piece_start(piece)
         rollouts = []  # each rollout's statistics: its updates' means, per member
         if resume is not None:
-            if envs.restore([state["envs"] for state in resume]):
-                end, rollouts = self._resume(resume, gens, rngs)
-            else:
-                log.warning("a saved rollout of piece %d does not reset its environments as it recorded; "
-                            "training the piece from its start", piece)
+            before, why = [self.member_state(i) for i in range(k)], None
+            try:
+                if envs.restore([state["envs"] for state in resume]):
+                    end, rollouts = self._resume(resume, gens, rngs)
+                else:
+                    why = "does not reset its environments as it recorded"
+            except (KeyError, TypeError, ValueError, IndexError, RuntimeError, AttributeError) as e:
+                why = f"is unusable ({type(e).__name__})"
+            if why:
+                log.warning("a saved rollout of piece %d %s; training the piece from its start", piece, why)
                 envs.close()
-                envs = MemberEnvs(self.task, self.members, n, piece)
+                self.load_members(before)
+                (gens, rngs, envs), end = self._piece_start(piece), self.num_timesteps + steps
         while self.num_timesteps < end:
             for t in range(s.n_steps):
                 obs = envs.obs
@@ -277,6 +281,12 @@ class Population:
         envs.close()
         self.stats = [{key: float(np.mean([r[key][i] for r in rollouts])) for key in rollouts[0]} for i in range(k)]
         return envs.episodes
+
+    def _piece_start(self, piece: int):
+        """The piece's generators and envs as it starts: all from (member seed, ``piece``)."""
+        gens = [generator(m.seed, piece, 1) for m in self.members]  # action noise
+        rngs = [np.random.default_rng([m.seed, piece, 2]) for m in self.members]  # minibatch order
+        return gens, rngs, MemberEnvs(self.task, self.members, self.n_envs, piece)
 
     def member_state(self, i: int) -> dict:
         return {"agent": self.agent.member_state(i), "num_timesteps": self.num_timesteps}
