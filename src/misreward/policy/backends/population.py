@@ -40,7 +40,7 @@ from misreward.reward.orpo import save_final
 
 log = logging.getLogger("misreward")
 CURVE_POINTS = 10  # learning-curve points per piece
-ROLLOUT_RECORD = "rollout.json"  # a PPO member's last saved step within a piece; its state: rollout_STEP.pt
+ROLLOUT_RECORD = "rollout.json"  # a PPO member's last saved step within a piece; its state: rollout_PIECE_STEP.pt
 ROLLOUT_SAVE_SECONDS = 120.0
 REWARD_STATE = "reward_state"  # a piece's key for the state of a reward that trains with the policy (ORPO)
 
