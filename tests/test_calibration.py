@@ -79,7 +79,8 @@ def test_collector_measures_each_reward_once_with_the_projects_verdict(study, co
     assert causal["n_features"] == "5" and full["n_features"] == "13"
     assert float(causal["distractor_share"]) == 0.0 and 0 < float(full["distractor_share"]) < 1
     # the ensemble's other member and its alignment are cached stages, outside the study's root
-    assert len(list((cache / "rewards").iterdir())) == 2 and len(list((cache / "ensembles").iterdir())) == 2
+    stages = lambda kind: [d for d in (cache / kind).iterdir() if not d.name.startswith(".")]  # noqa: E731 (not the rewards' training states)
+    assert len(stages("rewards")) == 2 and len(stages("ensembles")) == 2
     assert not (study / "stages" / "ensembles").exists()
     again = collect([study], csv, members=2, bootstrap=100, epic_samples=1024, cache=cache)
     assert again["added"] == 0 and again["kept"] == 2 and again["rows"] == 3
