@@ -183,7 +183,7 @@ def train_reward(train: PreferenceSet, val: PreferenceSet, feature_names: list[s
     check_folds(config.folds, len(train.features))
     if init is None:
         check_reward_memory(config.hidden, train.features.shape[2], int(train.lengths.sum()))
-    saver = TrainingState(resume, _training_key(train, val, config, seed, init) if resume else "", save_every)
+    saver = TrainingState(resume, _training_key(train, val, config, seed, init), save_every) if resume else None
     with torch_threads(), flushed_denormals():
         model, metrics = _train_reward(train, val, feature_names, config, seed, init, saver)
     diverged = [what for what, bad in (
@@ -208,7 +208,7 @@ def _train_reward(train, val, feature_names, config, seed, init, saver):
     if init is not None:
         check(init.feature_names == list(feature_names),
               f"the initial reward model reads features {init.feature_names} but the data has {list(feature_names)}")
-    start = time.time() - saver.seconds  # a resumed training's seconds include those before the stop
+    start = time.time() - (saver.seconds if saver else 0.0)  # a resumed training's seconds include those before the stop
     cv = _cross_validate(train, feature_names, config, seed, init, saver) if config.folds else None
     model, history, best_epoch = _fit(train, val, feature_names, config, seed, init, cv["epochs"] if cv else None,
                                       saver, config.folds)
@@ -337,10 +337,10 @@ class TrainingState:
     saved epoch (what ``stage_bundles`` compares). A state of other data, an older format or a
     damaged file is ignored with a warning (and overwritten): the training starts over."""
 
-    def __init__(self, directory: Path | None, key: str, every: float = SAVE_SECONDS):
-        self.path, self.key, self.every, self._last = (Path(directory) / TRAINING_FILE if directory else None), key, every, time.time()
+    def __init__(self, directory: Path, key: str, every: float = SAVE_SECONDS):
+        self.path, self.key, self.every, self._last = Path(directory) / TRAINING_FILE, key, every, time.time()
         self.fits, self.seconds, self._began = {}, 0.0, time.time()
-        if self.path is not None and self.path.exists():
+        if self.path.exists():
             self._read()
 
     def _read(self) -> None:
@@ -369,7 +369,7 @@ class TrainingState:
     def save(self, fit: int, state: dict, final: bool = False) -> None:
         """Keep fit ``fit``'s state; on disk when ``final`` (its last epoch) or ``every`` seconds have passed."""
         self.fits[fit] = state
-        if self.path is None or not (final or time.time() - self._last >= self.every):
+        if not (final or time.time() - self._last >= self.every):
             return
         with atomic_file(self.path) as tmp:
             torch.save({"key": self.key, "fits": self.fits, "seconds": self.seconds + time.time() - self._began}, tmp)
