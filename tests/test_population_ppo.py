@@ -323,7 +323,7 @@ def test_a_sigkilled_ppo_stage_goes_on_within_its_one_piece_and_a_bundle_carries
 def test_a_kill_while_the_members_save_a_piece_goes_on_from_their_common_rollout(tmp_path, monkeypatch):
     kwargs = {**TINY, "n_steps": 200, "batch_size": 50, "n_epochs": 1}
     rl = RLConfig("ppo", 1000, 1, kwargs, chunk_steps=400, backend="population")  # pieces of 400, 400, 200
-    unbroken = backends.train([PolicyJob(tmp_path / "unbroken", "feeding", rl, s) for s in (0, 1)])
+    unbroken = backends.train([PolicyJob(tmp_path / "unbroken" / "stages", "feeding", rl, s) for s in (0, 1)])
     monkeypatch.setattr(population_backend, "ROLLOUT_SAVE_SECONDS", 0.0)
     real = population_backend._Pieces.save_piece
 
@@ -331,12 +331,15 @@ def test_a_kill_while_the_members_save_a_piece_goes_on_from_their_common_rollout
         if i == 1 and path.name == "piece_001.pt":
             raise Stopped
         real(self, i, path)
-    jobs = [PolicyJob(tmp_path / "killed", "feeding", rl, s) for s in (0, 1)]
+    jobs = [PolicyJob(tmp_path / "killed" / "stages", "feeding", rl, s) for s in (0, 1)]
     with monkeypatch.context() as m:
         m.setattr(population_backend._Pieces, "save_piece", save_piece)
         with pytest.raises(Stopped):
             backends.train(jobs)
     assert (jobs[0].pieces_dir / "piece_001.pt").exists() and not (jobs[1].pieces_dir / "piece_001.pt").exists()
+    # what each has kept: member 0's rollout is of a piece it finished, so only its pieces count
+    assert sorted(under_way(tmp_path / "killed")) == sorted([(f"policies/{jobs[0].directory.name}", "2 pieces"),
+                                                             (f"policies/{jobs[1].directory.name}", "1 pieces, 600 env steps")])
     stepped = []
     monkeypatch.setattr(Progress, "update", lambda self, n=1: stepped.append(n))
     again = backends.train(jobs)

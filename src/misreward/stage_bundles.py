@@ -305,9 +305,16 @@ def _place(source: Path, target: Path, summary: ImportSummary) -> None:
 
 def _progress(pieces_dir: Path) -> tuple[int, int, int]:
     """How far an unfinished stage's pieces got: (finished pieces, env steps into the next, reward epochs)."""
+    pieces_dir = Path(pieces_dir)
+
     def read(name, measure):
         try:
-            return int(measure(_json(Path(pieces_dir) / name)))
+            return int(measure(_json(pieces_dir / name)))
         except (OSError, ValueError, TypeError, KeyError):
             return 0
-    return (read("pieces.json", len), read("rollout.json", lambda r: r["num_timesteps"]), read("training.json", len))
+
+    def with_files(records):  # a piece's record is written before its file
+        return next((k for k in range(len(records)) if not (pieces_dir / f"piece_{k:03d}.pt").exists()), len(records))
+    pieces = read("pieces.json", with_files)
+    # a rollout of a finished piece (kept until the next piece's first save) is no progress
+    return pieces, read("rollout.json", lambda r: r["num_timesteps"] if r["piece"] >= pieces else 0), read("training.json", len)
