@@ -228,13 +228,15 @@ def _fit(train, val, feature_names, config, seed, init, epochs=None, saver=None,
     fit number ``fit`` (a fold's, or the final one) and puts back a saved one.
     -> (model, history, best epoch)"""
     saved = saver.state(fit) if saver else None
-    try:
-        model, runner, rng, (best, best_state, best_epoch, stale, history, stopped) = _fit_start(
-            train, feature_names, config, seed, init, saved)
-    except (KeyError, TypeError, ValueError, IndexError, RuntimeError, AttributeError) as e:  # a state that loaded but does not fit
-        log.warning("reward training state %s of fit %d is unusable (%s); training from the start", saver.path, fit, type(e).__name__)
-        model, runner, rng, (best, best_state, best_epoch, stale, history, stopped) = _fit_start(
-            train, feature_names, config, seed, init, None)
+    start = None
+    if saved:
+        try:
+            start = _fit_start(train, feature_names, config, seed, init, saved)
+        except (KeyError, TypeError, ValueError, IndexError, RuntimeError, AttributeError) as e:  # a state that loaded but does not fit
+            log.warning("reward training state %s of fit %d is unusable (%s); training from the start", saver.path, fit,
+                        type(e).__name__)
+    model, runner, rng, (best, best_state, best_epoch, stale, history, stopped) = (
+        start or _fit_start(train, feature_names, config, seed, init, None))  # bad data fails here, in its own words
     n_epochs = epochs or config.max_epochs
     with Progress(n_epochs - len(history), "reward model", "epoch") as bar:
         for epoch in range(len(history) + 1, n_epochs + 1):
