@@ -141,6 +141,11 @@ def stage_dir(root: Path, stage: str, config: Any) -> Path:
     return Path(root) / stage / config_hash(config)
 
 
+def pieces_dir(directory: Path) -> Path:
+    """Where an unfinished stage keeps its resumable work (``.HASH.pieces`` beside the stage)."""
+    return Path(directory).parent / f".{Path(directory).name}.pieces"
+
+
 def is_done(directory: Path) -> bool:
     return (Path(directory) / DONE_FILE).exists()
 

@@ -23,7 +23,7 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
-from misreward.artifacts import (CONFIG_FILE, DONE_FILE, MANIFEST_FILE, atomic_file, is_done,
+from misreward.artifacts import (CONFIG_FILE, DONE_FILE, MANIFEST_FILE, atomic_file, is_done, pieces_dir,
                                  move_aside, set_modes, stage_problem)
 from misreward.errors import MisrewardError, check
 
@@ -180,9 +180,9 @@ def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: t
         problem = stage_problem(info.directory, digests=True)
         check(problem is None, f"stage {info.path} under {root / STAGES} fails verification ({problem}); "
                                f"rerun the run or study that made it, or leave it out with --kind / --hash")
-    states = [info.directory.parent / f".{info.hash}.pieces" for info in chosen if reward_states and info.kind == "rewards"]
+    states = [pieces_dir(info.directory) for info in chosen if reward_states and info.kind == "rewards"]
     states = [d for d in states if (d / REWARD_STATE).is_file()]
-    chosen = [info for info in chosen if info.directory.parent / f".{info.hash}.pieces" not in states]
+    chosen = [info for info in chosen if pieces_dir(info.directory) not in states]
     loose = (_pieces_dirs(root) if pieces else []) + states
     index = {"format": FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "misreward": _version(),
              "stages": [{"path": info.path, "bytes": info.bytes} for info in chosen],

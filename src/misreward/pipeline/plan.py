@@ -14,7 +14,7 @@ import statistics
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from misreward.artifacts import is_done, read_json
+from misreward.artifacts import is_done, pieces_dir, read_json
 from misreward.pipeline.config import PipelineConfig
 from misreward.pipeline.graph import graph
 from misreward.policy.config import DEFAULT_BACKEND
@@ -64,7 +64,7 @@ class Plan:
         todo = [p for p in self.policies.values() if not p.done]
         partly = sum(p.steps_done > 0 for p in todo)
         # a reward still training keeps its epochs beside its stage (``train_reward``'s resume)
-        rewards_partly = sum(not done and (Path(stages) / "rewards" / f".{name}.pieces" / "training.json").exists()
+        rewards_partly = sum(not done and (pieces_dir(Path(stages) / "rewards" / name) / "training.json").exists()
                              for name, done in self.rewards.items())
         out = [f"{len(self.policies)} RL policies: {len(self.policies) - len(todo)} trained, {len(todo)} to train"
                + (f" ({partly} partly)" if partly else "")
@@ -165,7 +165,7 @@ def add_config(plan: Plan, stages: Path, cfg: PipelineConfig) -> None:
 
 def _pieces_done(directory: Path) -> int:
     """Env steps a policy has kept so far: its finished pieces, or its state within a piece (PPO's ``rollout.json``)."""
-    pieces = directory.parent / f".{directory.name}.pieces"
+    pieces = pieces_dir(directory)
     done = sum(int(p["steps"]) for p in read_json(pieces / "pieces.json")) if (pieces / "pieces.json").exists() else 0
     rollout = pieces / "rollout.json"
     return max(done, int(read_json(rollout)["num_timesteps"])) if rollout.exists() else done

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from misreward import tasks, teachers
-from misreward.artifacts import read_json, run_stage, stage_dir, write_json
+from misreward.artifacts import pieces_dir, read_json, run_stage, stage_dir, write_json
 from misreward.data import dataset_file
 from misreward.data.checkpoints import checkpoint_rollouts
 from misreward.data.pairs import all_pairs
@@ -183,8 +183,7 @@ def resumable_reward(root: Path, config: dict, build) -> Path:
     (``train_reward``), a folder beside the stage (``.HASH.pieces``) that keeps the training state:
     a rerun after an interruption goes on from it. It stays once the stage is done, its final
     state a stage bundle can carry instead of the stage (``stage_bundles``), to rebuild it from."""
-    final = stage_dir(root, "rewards", config)
-    return run_stage(root, "rewards", config, lambda out: build(out, final.parent / f".{final.name}.pieces"))
+    return run_stage(root, "rewards", config, lambda out: build(out, pieces_dir(stage_dir(root, "rewards", config))))
 
 
 def ensemble_stage(root: Path, task: str, dataset_dir: Path, member_dirs: list[Path]) -> Path:

@@ -8,7 +8,7 @@ from copy import deepcopy
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from misreward.artifacts import stage_dir
+from misreward.artifacts import pieces_dir, stage_dir
 from misreward.errors import MisrewardError, check
 from misreward.policy.weights import ALGORITHMS
 from misreward.reward.base import TaskReward, pref_reward
@@ -113,7 +113,7 @@ class PolicyJob:
     @property
     def pieces_dir(self) -> Path:
         """Where its pieces wait while it trains (``.HASH.pieces`` beside the stage), for a rerun to go on from."""
-        return self.directory.parent / f".{self.directory.name}.pieces"
+        return pieces_dir(self.directory)
 
     def reward(self) -> TaskReward | None:
         """What the policy trains on (``reward.base.pref_reward``); None: the true reward (GT)."""
