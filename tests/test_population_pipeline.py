@@ -10,12 +10,13 @@ import pytest
 import torch
 
 from misreward import pipeline
-from misreward.artifacts import read_json
+from misreward.artifacts import read_json, write_json
 from misreward.errors import MisrewardError
 from misreward.pipeline.execute import is_population, population_groups
 from misreward.policy.config import RLConfig
 from misreward.policy import backends
-from misreward.policy.backends.groups import split
+from misreward.policy.backends.groups import by_saved_point, split
+from misreward.policy.pieces import RECORD, piece_file, rollout_file, saved_points
 from misreward.policy.config import PolicyJob
 from misreward.reward.train import RewardConfig
 from misreward.studies import store
@@ -43,6 +44,24 @@ def test_split_groups_by_task_and_rl_and_fills_the_workers(tmp_path):
     assert len(split(jobs, workers=10)) == 6  # no more groups than jobs
     with pytest.raises(MisrewardError, match="workers must be an integer >= 1"):
         split(jobs, workers=0)
+
+
+def test_split_never_puts_members_a_kill_left_at_different_saved_points_together(tmp_path):
+    jobs = [PolicyJob(tmp_path, "reacher", RL, s) for s in range(6)]
+    for job, steps in zip(jobs, ((2400,), (2400,), (4800, 7200), (4800, 7200), (7200,))):  # the sixth saved nothing
+        job.pieces_dir.mkdir(parents=True)
+        for step in steps:  # 2, 3 and 4 killed as they removed 4,800 once all had 7,200
+            rollout_file(job.pieces_dir, 0, step).write_bytes(b"")
+    groups = split(jobs, workers=2)
+    assert sorted(sorted(j.seed for j in g) for g in groups) == [[0, 1], [2, 3, 4], [5]]
+    assert by_saved_point(jobs, lambda job: job.pieces_dir)[1][0] == {(0, 7200)}  # where 2, 3 and 4 go on from
+    write_json(jobs[5].pieces_dir / RECORD, [{"steps": 300}])  # a finished piece's record without its file is no piece
+    assert saved_points(jobs[5].pieces_dir) == {(0, 0)}
+    piece_file(jobs[5].pieces_dir, 0).write_bytes(b"")
+    assert saved_points(jobs[5].pieces_dir) == {(1, 0)}
+    rollout_file(jobs[5].pieces_dir, 0, 7200).write_bytes(b"")  # a finished piece's last state, kept until the next save
+    assert saved_points(jobs[5].pieces_dir) == {(1, 0), (0, 7200)}  # killed as the others' piece 0 came to its end
+    assert sorted(sorted(j.seed for j in g) for g in split(jobs, workers=2)) == [[0, 1], [2, 3, 4, 5]]
 
 
 @pytest.fixture(scope="module")

@@ -18,7 +18,7 @@ from misreward.artifacts import read_json
 from misreward.errors import MisrewardError
 from misreward.policy import backends
 from misreward.policy.backends import population as population_backend
-from misreward.policy.backends.population import ROLLOUT_RECORD, rollout_file
+from misreward.policy.pieces import ROLLOUT_RECORD, rollout_file
 from misreward.policy.config import PolicyJob, RLConfig
 from misreward.progress import Progress
 from misreward.stage_bundles import export_stages, import_stages, under_way
@@ -304,7 +304,7 @@ def test_a_sigkilled_ppo_stage_goes_on_within_its_one_piece_and_a_bundle_carries
     steps = [read_json(job.pieces_dir / ROLLOUT_RECORD)["num_timesteps"] for job in jobs]
     assert sorted(under_way(root)) == sorted((f"policies/{job.directory.name}", f"{t:,} env steps") for job, t in zip(jobs, steps))
     # as a kill between two members' saves leaves them: member 0 a step ahead, its previous save still kept
-    (saved,) = jobs[0].pieces_dir.glob("rollout_*.pt")
+    saved = max(jobs[0].pieces_dir.glob("rollout_*.pt"))  # two where the kill came between the members' saves
     shutil.copy(saved, rollout_file(jobs[0].pieces_dir, 0, max(steps) + 200))
     index = export_stages(root, tmp_path / "b.tar.gz", pieces=True)
     assert sorted(index["pieces"]) == sorted(f"policies/{job.pieces_dir.name}" for job in jobs)
@@ -347,3 +347,31 @@ def test_a_kill_while_the_members_save_a_piece_goes_on_from_their_common_rollout
     for a, b in zip(again, unbroken):
         assert torch.equal(_policy(a), _policy(b))
         assert not [f.name for f in (a / "pieces").iterdir() if f.name.startswith(("rollout", "."))]
+
+
+def test_members_a_kill_left_at_different_steps_each_go_on_from_their_own(tmp_path, monkeypatch, caplog):
+    # Each trained in a population of its own and stopped at another step; a rerun groups them anew
+    # (the scheduler's groups follow which rewards are ready), and neither goes back to the start.
+    kwargs = {**TINY, "n_steps": 200, "batch_size": 50, "n_epochs": 1}
+    rl = RLConfig("ppo", 1000, 1, kwargs, backend="population")
+    unbroken = [backends.train([PolicyJob(tmp_path / "unbroken", "feeding", rl, s)])[0] for s in (0, 1)]  # TINY's
+    jobs = [PolicyJob(tmp_path / "killed", "feeding", rl, s) for s in (0, 1)]  # widths round alike only alone
+    monkeypatch.setattr(population_backend, "ROLLOUT_SAVE_SECONDS", 0.0)
+    real = population_backend._Pieces._save_rollouts
+    for job, stop in zip(jobs, (400, 800)):
+        def save_and_stop(self, states, began, stop=stop):
+            real(self, states, began)
+            if self.population.num_timesteps == stop:
+                raise Stopped
+        with monkeypatch.context() as m:
+            m.setattr(population_backend._Pieces, "_save_rollouts", save_and_stop)
+            with pytest.raises(Stopped):
+                backends.train([job])
+    assert [read_json(job.pieces_dir / ROLLOUT_RECORD)["num_timesteps"] for job in jobs] == [400, 800]
+    stepped = []
+    monkeypatch.setattr(Progress, "update", lambda self, n=1: stepped.append(n))
+    with caplog.at_level("WARNING", "misreward"):
+        again = backends.train(jobs)
+    assert sum(stepped) == 600 + 200 and "from its start" not in caplog.text  # together from the start: 1,000
+    for a, b in zip(again, unbroken):
+        assert a.name == b.name and torch.equal(_policy(a), _policy(b))

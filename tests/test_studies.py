@@ -304,7 +304,7 @@ def test_killed_sweep_reruns_only_the_unfinished_cells(tmp_path):
     assert len(df) == 4 and sorted(df["seed"]) == [0, 0, 1, 1] and df["cell"].is_unique
 
 
-def test_a_population_starts_on_a_slot_its_wave_leaves_idle_only_in_groups_as_large_as_waiting_gives():
+def test_a_population_starts_on_a_slot_its_wave_leaves_idle_only_in_groups_as_large_as_waiting_gives(tmp_path):
     from misreward.pipeline.execute import early_populations
     from misreward.studies.runner import shared_nodes
 
@@ -319,18 +319,18 @@ def test_a_population_starts_on_a_slot_its_wave_leaves_idle_only_in_groups_as_la
     keys = lambda groups: [[n.key for n in g] for g in groups]  # noqa: E731
     # One reward trained, the other still training on one of two slots: its PREF starts now, alone,
     # as the two populations of two slots would hold one policy each.
-    assert keys(early_populations(nodes, upstream | {first}, set(), free=1, slots=2)) == [[prefs[first]]]
+    assert keys(early_populations(nodes, tmp_path, upstream | {first}, set(), free=1, slots=2)) == [[prefs[first]]]
     # On one slot the two would train together, so the first waits for the second.
-    assert early_populations(nodes, upstream | {first}, set(), free=1, slots=1) == []
-    assert keys(early_populations(nodes, upstream | {first, second}, set(), 1, 1)) == [[prefs[first], prefs[second]]]
+    assert early_populations(nodes, tmp_path, upstream | {first}, set(), free=1, slots=1) == []
+    assert keys(early_populations(nodes, tmp_path, upstream | {first, second}, set(), 1, 1)) == [[prefs[first], prefs[second]]]
     # Nothing starts without a free slot or twice; a PREF waits for an untrained policy upstream
     # (the expert, whose rollouts are its data), and that policy is the one to start.
-    assert early_populations(nodes, upstream | {first}, set(), free=0, slots=2) == []
-    assert early_populations(nodes, upstream | {first}, {prefs[first]}, free=1, slots=2) == []
-    assert keys(early_populations(nodes, (upstream - {expert}) | {first}, set(), free=1, slots=2)) == [[expert]]
+    assert early_populations(nodes, tmp_path, upstream | {first}, set(), free=0, slots=2) == []
+    assert early_populations(nodes, tmp_path, upstream | {first}, {prefs[first]}, free=1, slots=2) == []
+    assert keys(early_populations(nodes, tmp_path, (upstream - {expert}) | {first}, set(), free=1, slots=2)) == [[expert]]
 
 
-def test_early_groups_keep_their_size_while_the_levels_first_group_trains():
+def test_early_groups_keep_their_size_while_the_levels_first_group_trains(tmp_path):
     from misreward.pipeline.execute import early_populations
     from misreward.studies.runner import shared_nodes
 
@@ -338,12 +338,22 @@ def test_early_groups_keep_their_size_while_the_levels_first_group_trains():
     prefs = [k for k, n in nodes.items() if n.role == "PREF"]
     built = set(nodes) - set(prefs)
     assert len(prefs) == 6
-    (first,) = early_populations(nodes, built, set(), free=1, slots=2)
-    (second,) = early_populations(nodes, built, {n.key for n in first}, free=1, slots=2)
+    (first,) = early_populations(nodes, tmp_path, built, set(), free=1, slots=2)
+    (second,) = early_populations(nodes, tmp_path, built, {n.key for n in first}, free=1, slots=2)
     # 6 PREF policies on 2 slots: 3 and 3, as waiting would split them, not 3, 2 and 1.
     assert [len(first), len(second)] == [3, 3] and {n.key for n in first + second} == set(prefs)
+    # after a kill that left two of them 2,400 steps into their piece and one 4,800: each saved one
+    # trains only with those at its own point, the fresh ones together
+    from misreward.artifacts import pieces_dir
+    from misreward.policy.pieces import rollout_file
+    for key, step in zip(prefs, (2400, 2400, 4800)):
+        folder = pieces_dir(nodes[key].directory(tmp_path))
+        folder.mkdir(parents=True)
+        rollout_file(folder, 0, step).write_bytes(b"")
+    groups = early_populations(nodes, tmp_path, built, set(), free=3, slots=2)
+    assert [[n.key for n in g] for g in groups] == [prefs[:2], [prefs[2]], prefs[3:]]
 
-def test_an_early_population_shares_one_task_and_rl_config():
+def test_an_early_population_shares_one_task_and_rl_config(tmp_path):
     from misreward.pipeline.execute import early_populations
     from misreward.studies.definitions import Block, Study
     from misreward.studies.runner import shared_nodes
@@ -353,7 +363,7 @@ def test_an_early_population_shares_one_task_and_rl_config():
     pending = {k for k, n in nodes.items() if n.role in ("PREF", "GT")}
     # Six ready policies (GT and a full and a causal PREF per budget) on one slot: one population
     # per budget, never one of all six, which train_population would refuse.
-    groups = early_populations(nodes, set(nodes) - pending, set(), free=2, slots=1)
+    groups = early_populations(nodes, tmp_path, set(nodes) - pending, set(), free=2, slots=1)
     assert sorted(len(g) for g in groups) == [3, 3]
     assert all(len({n.config["rl"].steps for n in g}) == 1 for g in groups)
-    assert len(early_populations(nodes, set(nodes) - pending, set(), free=1, slots=1)) == 1
+    assert len(early_populations(nodes, tmp_path, set(nodes) - pending, set(), free=1, slots=1)) == 1

@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Protocol
 
-from misreward.artifacts import is_done
+from misreward.artifacts import is_done, pieces_dir
 from misreward.pipeline.graph import Node
 from misreward.policy import backends
-from misreward.policy.backends.groups import population_key, split
+from misreward.policy.backends.groups import FRESH, by_saved_point, population_key, split
 from misreward.policy.config import PolicyJob
 from misreward.progress import worker_pool
 
@@ -111,7 +111,7 @@ def is_population(node: Node) -> bool:
     return node.kind == "policies" and backends.get(node.config["rl"].backend).populations
 
 
-def early_populations(nodes: dict[str, Node], built: set[str], taken: set[str], free: int,
+def early_populations(nodes: dict[str, Node], stages: Path, built: set[str], taken: set[str], free: int,
                       slots: int) -> list[list[Node]]:
     """Populations to start on ``free`` idle slots: the population policies whose inputs are built,
     per task and RL config (what one population shares), in groups of the size that the ``slots``
@@ -119,7 +119,8 @@ def early_populations(nodes: dict[str, Node], built: set[str], taken: set[str], 
     policy of the level can still become ready. A policy's level: the unbuilt population policies
     with no unbuilt population policy upstream, ``taken`` ones (training, failed) included, so that
     the size holds while the level's first groups train (6 policies on 2 slots start as 3 and 3,
-    not 3, 2 and 1). Results never depend on the grouping, only the time does."""
+    not 3, 2 and 1). Policies a kill left within a piece group only with those whose saved points
+    meet (``groups.by_saved_point``), in groups of any size. Results never depend on the grouping, only the time does."""
     waits: dict[str, bool] = {}
 
     def upstream_unbuilt(key: str) -> bool:  # an unbuilt population policy among key's inputs, transitively
@@ -139,8 +140,9 @@ def early_populations(nodes: dict[str, Node], built: set[str], taken: set[str], 
         size = min(-(-len(level) // slots), backends.get(level[0].config["rl"].backend).max_members)
         left = [n for n in level if n.key not in taken]
         ready = [n for n in left if all(d in built for d in n.deps)]
-        chunks += [ready[i:i + size] for i in range(0, len(ready), size)
-                   if i + size <= len(ready) or len(ready) == len(left)]
+        for points, same in by_saved_point(ready, lambda n: pieces_dir(n.directory(stages))):
+            chunks += [same[i:i + size] for i in range(0, len(same), size)
+                       if i + size <= len(same) or points != FRESH or len(ready) == len(left)]
     return chunks[:free]
 
 
@@ -201,7 +203,7 @@ def execute(nodes: dict[str, Node], stages: Path, runner: Runner | None = None, 
         # running jobs only on the slots those leave idle, in groups as large as waiting gives.
         if population := [n for n in ready if is_population(n)]:
             if running:
-                groups = early_populations(nodes, set(dirs), started | failed, runner.slots - len(running), runner.slots)
+                groups = early_populations(nodes, stages, set(dirs), started | failed, runner.slots - len(running), runner.slots)
                 jobs = [[policy_job(n, stages, dirs) for n in group] for group in groups]
                 for group in groups:
                     log.info("a population of %d starts on an idle slot: %s", len(group), ", ".join(n.key for n in group))

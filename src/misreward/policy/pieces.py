@@ -9,11 +9,15 @@ before its piece, a piece's record before its file (a record without its file is
 previous buffer removed only once every member has the next piece. A reward that trains with the
 policy (ORPO's discriminator) keeps its state with every piece too (the trainers save it). A trainer's pieces are
 deterministic in (seed, piece), so a member that had saved the piece being redone keeps its file.
+A trainer may also save within a piece (population PPO: ``rollout_PIECE_STEP.pt`` and
+``rollout.json``); members that train together must share a point of their ``saved_points``, or the
+ones ahead would go back to the point all of them reached.
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from pathlib import Path
 from typing import Protocol
@@ -22,6 +26,7 @@ from misreward.artifacts import STALE, read_json, write_json
 
 log = logging.getLogger("misreward")
 RECORD = "pieces.json"
+ROLLOUT_RECORD = "rollout.json"  # a member's last saved step within a piece; its state: rollout_file
 
 
 class PieceTrainer(Protocol):
@@ -51,6 +56,27 @@ def piece_file(pieces_dir: Path, k: int) -> Path:
 
 def buffer_file(pieces_dir: Path, k: int) -> Path:
     return Path(pieces_dir) / f"replay_buffer_{k:03d}.npz"
+
+
+def rollout_file(pieces_dir: Path, piece: int, num_timesteps: int) -> Path:
+    return Path(pieces_dir) / f"rollout_{piece:03d}_{num_timesteps:010d}.pt"
+
+
+def saved_rollouts(pieces_dir: Path, piece: int) -> dict[int, Path]:
+    """A member's states saved within ``piece``, by env step."""
+    return {int(f.stem.split("_")[2]): f for f in Path(pieces_dir).glob(f"rollout_{piece:03d}_*.pt")}
+
+
+def saved_points(pieces_dir: Path) -> frozenset[tuple[int, int]]:
+    """Where a member can go on from without losing work, as (piece, env steps into it): its
+    states saved within the piece it is in, else that piece's start; and a finished piece's last
+    state (kept until the next piece's first save). Members that train together go on from the
+    latest point all of them have, so a scheduler groups only members whose points meet
+    (``policy.backends.groups``): a kill while members save leaves them one save apart, each with the
+    one all of them have; members of other populations share none."""
+    k = len(finished(pieces_dir, sys.maxsize))
+    within = {(k, s) for s in saved_rollouts(pieces_dir, k)} or {(k, 0)}
+    return frozenset(within | ({(k - 1, s) for s in saved_rollouts(pieces_dir, k - 1)} if k else set()))
 
 
 def finished(pieces_dir: Path, n_pieces: int) -> list[dict]:

@@ -31,8 +31,9 @@ from misreward import tasks
 from misreward.artifacts import LOAD_ERRORS, atomic_file, is_done, run_stage, write_json
 from misreward.errors import check
 from misreward.policy.backends.base import Backend
+from misreward.policy.backends.groups import by_saved_point
 from misreward.policy.config import POLICY_FILE, PolicyJob, RLConfig
-from misreward.policy.pieces import buffer_file, piece_file, train_in_pieces
+from misreward.policy.pieces import ROLLOUT_RECORD, buffer_file, piece_file, rollout_file, saved_rollouts, train_in_pieces
 from misreward.policy.population.common import Member
 from misreward.policy.population.stages import SETTINGS, load_stage_policy, make_population
 from misreward.progress import Progress
@@ -40,7 +41,6 @@ from misreward.reward.orpo import save_final
 
 log = logging.getLogger("misreward")
 CURVE_POINTS = 10  # learning-curve points per piece
-ROLLOUT_RECORD = "rollout.json"  # a PPO member's last saved step within a piece; its state: rollout_PIECE_STEP.pt
 ROLLOUT_SAVE_SECONDS = 120.0
 REWARD_STATE = "reward_state"  # a piece's key for the state of a reward that trains with the policy (ORPO)
 
@@ -54,7 +54,9 @@ class Population(Backend):
     max_members = 9
 
     def train(self, jobs: list[PolicyJob]) -> list[Path]:
-        """Train the unfinished stages of ``jobs`` as one population; the stage directory of each job."""
+        """Train the unfinished stages of ``jobs`` as one population, or one after another in groups
+        whose saved points meet where a kill left them at others (``groups.by_saved_point``: together,
+        the ones ahead would go back to the point all of them reached); the stage directory of each job."""
         check(len(jobs) > 0, "the population backend needs at least one policy job")
         self.own(jobs)
         check(not any(job.checkpoints for job in jobs), "the population backend keeps no RL checkpoints; the T-REX data "
@@ -67,9 +69,10 @@ class Population(Backend):
         todo = [job for job in {job.directory: job for job in jobs}.values() if not is_done(job.directory)]
         if todo:
             SETTINGS[rl.algo].from_kwargs(rl.kwargs)  # bad settings fail before any env starts
-            records = train_in_pieces(_Pieces(todo, rl), [job.pieces_dir for job in todo], rl.pieces())
-            for job, done in zip(todo, records):
-                _land(job, rl, done)
+            for _, group in by_saved_point(todo, lambda job: job.pieces_dir):
+                records = train_in_pieces(_Pieces(group, rl), [job.pieces_dir for job in group], rl.pieces())
+                for job, done in zip(group, records):
+                    _land(job, rl, done)
         return [job.directory for job in jobs]
 
     def load(self, policy_dir: Path, file: str = POLICY_FILE, deterministic: bool = True):
@@ -81,10 +84,6 @@ class Population(Backend):
             action = actor.act(obs, deterministic)
             return action[0] if np.ndim(obs) == 1 else action
         return act
-
-
-def rollout_file(pieces_dir: Path, piece: int, num_timesteps: int) -> Path:
-    return Path(pieces_dir) / f"rollout_{piece:03d}_{num_timesteps:010d}.pt"
 
 
 def _member(job: PolicyJob) -> Member:
@@ -136,7 +135,7 @@ class _Pieces:
     def _saved_rollouts(self, k: int) -> list[dict] | None:
         """Every member's saved state within piece ``k`` at the last step all of them saved (a
         state of another piece, left by a kill as that piece ended, is no state of this one)."""
-        saved = [{int(f.stem.split("_")[2]): f for f in job.pieces_dir.glob(f"rollout_{k:03d}_*.pt")} for job in self.jobs]
+        saved = [saved_rollouts(job.pieces_dir, k) for job in self.jobs]
         if not any(saved):
             return None
         common = set.intersection(*(set(files) for files in saved))
