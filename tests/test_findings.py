@@ -312,3 +312,29 @@ def test_several_ratios_are_judged_together_and_a_beside_one_only_reported(copy)
     (copy / findings.DATA / "findings.json").write_text(json.dumps(rec_all))
     findings.write(copy)
     assert next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 28)["verdict"] == "weaker"
+
+
+def test_a_run_the_paper_reports_only_by_its_reading_is_judged_by_our_verdict(copy):
+    # partial observability: the paper's PART spills (misidentified), its FULL feeds; ours from an export
+    run = {"test_acc": 0.95, "learned_pref": 60.0, "learned_gt": 10.0, "true_gt": 140.0, "random_return": -115.9,
+           "success_gt": 1.0}
+    rows = [{"cell": f"{fs}-s{s}", "seed": s, "feature_set": fs, **run, "true_pref": t, "success_pref": w}
+            for fs, t, w in (("full", 135.0, 0.98), ("part", -60.0, 0.0)) for s in (0, 1)]
+    pd.DataFrame(rows).to_csv(copy / findings.DATA / "feeding_po.csv", index=False)
+    recs = json.loads((copy / findings.DATA / "findings.json").read_text())
+    rec = next(r for r in recs if r["id"] == 31)
+    cell = lambda label, fs, reading: {"label": label, "paper": {"reading": reading}, "ours": {},  # noqa: E731
+                                       "ours_from": {"study": "feeding_po", "where": {"feature_set": fs}}}
+    rec["inputs"] = {"runs": [cell("FULL", "full", "not misidentified"), cell("PART", "part", "misidentified")]}
+    rec["recipe"]["paper_recipe"] = True
+    (copy / findings.DATA / "findings.json").write_text(json.dumps(recs))
+    findings.write(copy)
+    rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 31)
+    assert rec["basis"] == ["FULL: not misidentified (paper: not misidentified), same [data/feeding_po.csv (2 rows)]",
+                            "PART: misidentified (paper: misidentified), same [data/feeding_po.csv (2 rows)]"]
+    assert rec["verdict"] == "reproduced"
+    recs = json.loads((copy / findings.DATA / "findings.json").read_text())
+    next(r for r in recs if r["id"] == 31)["inputs"]["runs"][0]["paper"]["reading"] = "feeds"
+    (copy / findings.DATA / "findings.json").write_text(json.dumps(recs))
+    with pytest.raises(MisrewardError, match="finding 31: a paper reading is 'misidentified' or 'not misidentified'; got 'feeds'"):
+        findings.write(copy)

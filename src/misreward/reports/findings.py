@@ -224,11 +224,17 @@ def judge(rec: dict, paper: dict, studies: dict) -> dict:
             got = _from_study(cell, studies)
             if got:
                 ours, where = got
-            ref = paper[(cell["paper"]["task"], cell["paper"]["size"])]
-            o = V.run_outcome(ours, ref)
-            outs.append(o)
             mine = "misidentified" if V.run_verdict(ours)["misidentified"] else "not misidentified"
-            basis.append(f"{cell['label']}: {mine} (paper: {ref['reading']}), {o}" + ("" if where == "transcribed" else f" [{where}]"))
+            if "reading" in cell["paper"]:  # a run the paper reports without Table 2's columns: its reading alone
+                reading = cell["paper"]["reading"]
+                check(reading in ("misidentified", "not misidentified"),
+                      f"finding {rec['id']}: a paper reading is 'misidentified' or 'not misidentified'; got {reading!r}")
+                o = "same" if mine == reading else "opposite"
+            else:
+                reading = (ref := paper[(cell["paper"]["task"], cell["paper"]["size"])])["reading"]
+                o = V.run_outcome(ours, ref)
+            outs.append(o)
+            basis.append(f"{cell['label']}: {mine} (paper: {reading}), {o}" + ("" if where == "transcribed" else f" [{where}]"))
         outcome = V.combine(outs)
     elif inp.get("trend"):
         outcome, floor = _trend(inp["trend"], studies, basis)
