@@ -146,6 +146,25 @@ def pieces_dir(directory: Path) -> Path:
     return Path(directory).parent / f".{Path(directory).name}.pieces"
 
 
+PIECES_RECORD = "pieces.json"  # a pieces folder's record of the pieces trained, one entry each (``policy.pieces``)
+
+
+def piece_file(pieces_dir: Path, k: int) -> Path:
+    return Path(pieces_dir) / f"piece_{k:03d}.pt"
+
+
+def finished_pieces(pieces_dir: Path, n_pieces: int) -> list[dict]:
+    """The records of the pieces a member finished: a prefix of them, each with its file (a
+    piece's record is written before its file)."""
+    record = Path(pieces_dir) / PIECES_RECORD
+    done = []
+    for k, entry in enumerate(read_json(record)[:n_pieces] if record.exists() else []):
+        if not piece_file(pieces_dir, k).exists():
+            break
+        done.append(entry)
+    return done
+
+
 def is_done(directory: Path) -> bool:
     return (Path(directory) / DONE_FILE).exists()
 

@@ -16,6 +16,7 @@ import json
 import os
 import re
 import shutil
+import sys
 import tarfile
 import tempfile
 import time
@@ -23,7 +24,7 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
-from misreward.artifacts import (CONFIG_FILE, DONE_FILE, MANIFEST_FILE, atomic_file, is_done, pieces_dir,
+from misreward.artifacts import (CONFIG_FILE, DONE_FILE, MANIFEST_FILE, atomic_file, finished_pieces, is_done, pieces_dir,
                                  move_aside, set_modes, stage_problem)
 from misreward.errors import MisrewardError, check
 
@@ -307,14 +308,15 @@ def _progress(pieces_dir: Path) -> tuple[int, int, int]:
     """How far an unfinished stage's pieces got: (finished pieces, env steps into the next, reward epochs)."""
     pieces_dir = Path(pieces_dir)
 
-    def read(name, measure):
+    def safely(measure) -> int:
         try:
-            return int(measure(_json(pieces_dir / name)))
+            return int(measure())
         except (OSError, ValueError, TypeError, KeyError):
             return 0
 
-    def with_files(records):  # a piece's record is written before its file
-        return next((k for k in range(len(records)) if not (pieces_dir / f"piece_{k:03d}.pt").exists()), len(records))
-    pieces = read("pieces.json", with_files)
-    # a rollout of a finished piece (kept until the next piece's first save) is no progress
-    return pieces, read("rollout.json", lambda r: r["num_timesteps"] if r["piece"] >= pieces else 0), read("training.json", len)
+    pieces = safely(lambda: len(finished_pieces(pieces_dir, sys.maxsize)))
+
+    def rollout() -> int:  # a rollout of a finished piece (kept until the next piece's first save) is no progress
+        r = _json(pieces_dir / "rollout.json")
+        return r["num_timesteps"] if r["piece"] >= pieces else 0
+    return pieces, safely(rollout), safely(lambda: len(_json(pieces_dir / "training.json")))

@@ -22,10 +22,10 @@ import time
 from pathlib import Path
 from typing import Protocol
 
-from misreward.artifacts import STALE, read_json, write_json
+from misreward.artifacts import PIECES_RECORD as RECORD, STALE, piece_file, write_json
+from misreward.artifacts import finished_pieces as finished
 
 log = logging.getLogger("misreward")
-RECORD = "pieces.json"
 ROLLOUT_RECORD = "rollout.json"  # a member's last saved step within a piece; its state: rollout_file
 
 
@@ -48,10 +48,6 @@ class PieceTrainer(Protocol):
 
     def close(self) -> None:
         """After the last piece (or a failure)."""
-
-
-def piece_file(pieces_dir: Path, k: int) -> Path:
-    return Path(pieces_dir) / f"piece_{k:03d}.pt"
 
 
 def buffer_file(pieces_dir: Path, k: int) -> Path:
@@ -77,17 +73,6 @@ def saved_points(pieces_dir: Path) -> frozenset[tuple[int, int]]:
     k = len(finished(pieces_dir, sys.maxsize))
     within = {(k, s) for s in saved_rollouts(pieces_dir, k)} or {(k, 0)}
     return frozenset(within | ({(k - 1, s) for s in saved_rollouts(pieces_dir, k - 1)} if k else set()))
-
-
-def finished(pieces_dir: Path, n_pieces: int) -> list[dict]:
-    """The records of the pieces a member finished: a prefix of them, each with its file."""
-    record = Path(pieces_dir) / RECORD
-    done = []
-    for k, entry in enumerate(read_json(record)[:n_pieces] if record.exists() else []):
-        if not piece_file(pieces_dir, k).exists():
-            break
-        done.append(entry)
-    return done
 
 
 def _drop_stale(pieces_dir: Path) -> None:
