@@ -32,6 +32,18 @@ def test_committed_findings_are_what_the_data_generates(copy):
         assert (copy / rel).read_text() == (ROOT / rel).read_text()
 
 
+def test_check_names_the_stale_files_and_exits_1(copy, capsys):
+    from misreward import cli
+
+    assert cli.main(["findings", "--root", str(copy), "--check"]) == 0
+    page = copy / findings.PAGE
+    page.write_text(page.read_text().replace("**Count**", "**Count (edited)**", 1))
+    assert cli.main(["findings", "--root", str(copy), "--check"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == f"misreward findings: out of date: {findings.PAGE} (run `misreward findings`)"
+    assert "(edited)" in page.read_text()  # --check changes nothing
+
+
 def test_the_count_line_is_the_rows_verdicts():
     page = (ROOT / findings.PAGE).read_text()
     rows = [line for line in page.splitlines() if re.match(r"\| \d+ \|", line)]

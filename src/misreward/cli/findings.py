@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 
-def _findings(args) -> None:
+def _findings(args) -> int:
     from misreward.errors import check
     from misreward.reports import findings
 
@@ -13,9 +14,11 @@ def _findings(args) -> None:
     if args.export:
         print(f"exported: {findings.export_study(args.export, args.study, args.root / findings.DATA, args.name, args.fill_knn, args.merge)}")
     changed = findings.write(args.root, dry_run=args.check)
-    if args.check and changed:
-        raise SystemExit(f"misreward findings: out of date: {', '.join(map(str, changed))} (run `misreward findings`)")
+    if args.check and changed:  # a failed check, not bad input: exit 1 with the files to regenerate
+        print(f"misreward findings: out of date: {', '.join(map(str, changed))} (run `misreward findings`)", file=sys.stderr)
+        return 1
     print(("changed: " + ", ".join(map(str, changed))) if changed else "findings: up to date")
+    return 0
 
 
 def add_commands(sub) -> None:
