@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from misreward.errors import MisrewardError
-from misreward.evaluation.verdicts import VERDICTS
+from misreward.evaluation.verdicts import VERDICTS, ratio_interval
 from misreward.reports import findings
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -179,13 +179,17 @@ def test_a_study_page_table_is_generated_from_its_export(copy):
     assert lines[2].startswith("| 0 | 3 | 0.960 | 2 / 1 | -6.00 [-7.00, -5.00] | -4.00 | 0.50 / 0.90 | 0 of 3 |")
     assert lines[3].endswith("| 3 of 3 |") and lines[4] == "<!-- /cells -->"
     assert findings.write(copy) == []  # regenerated: nothing changes
-    # a column to show beside the verdict's: the seeds' mean with its interval, one decimal
+    # a column to show beside the verdict's: the seeds' mean with its interval, its decimals by its size
+    # (a KL of 11 to one, of 1 to two, a distance below 1 to three)
     pd.DataFrame([{**r, "kl_knn": 10.0 * r["distractors_kept"] + r["seed"]} for r in rows]).to_csv(copy / findings.DATA / "curve.csv", index=False)
     page.write_text(page.read_text().replace("cells curve by=distractors_kept -->", "cells curve by=distractors_kept show=kl_knn -->"))
     findings.write(copy)
     lines = page.read_text().split("cells curve by=distractors_kept show=kl_knn -->\n")[1].splitlines()
     assert lines[0].endswith("| misidentified | kl_knn [95 %] |") and lines[1].count("---") == 9
-    assert lines[2].endswith("| 0 of 3 | 1.0 [0.0, 2.0] |") and lines[3].endswith("| 3 of 3 | 11.0 [10.0, 12.0] |")
+    assert lines[2].endswith("| 0 of 3 | 1.00 [0.00, 2.00] |") and lines[3].endswith("| 3 of 3 | 11.0 [10.0, 12.0] |")
+    pd.DataFrame([{**r, "kl_knn": 0.2 + 0.01 * r["seed"]} for r in rows]).to_csv(copy / findings.DATA / "curve.csv", index=False)
+    findings.write(copy)
+    assert page.read_text().split("cells curve by=distractors_kept show=kl_knn -->\n")[1].splitlines()[2].endswith("| 0.210 [0.200, 0.220] |")
     page.write_text(page.read_text().replace("cells curve", "cells nothing"))
     with pytest.raises(MisrewardError, match="no export data/nothing.csv"):
         findings.write(copy)
@@ -263,9 +267,18 @@ def test_a_ratio_record_takes_both_ends_from_the_export(copy):
     (copy / findings.DATA / "findings.json").write_text(json.dumps(recs))
     findings.write(copy)
     rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 17)
-    assert rec["basis"][0] == ("ratio 2.10 (kl_knn at distractors_kept = 8 / 0: 21.0 / 10.0, 2 seeds, data/shift.csv) "
-                               "vs the paper's 6.22: smaller")
+    lo, hi = ratio_interval([20.0, 22.0], [9.0, 11.0])  # each side's seeds resampled on their own
+    assert 1 < lo < 2.1 < hi
+    assert rec["basis"][0] == (f"ratio 2.10 (kl_knn at distractors_kept = 8 / 0: 21.0 / 10.0, 2 seeds, 95 % {lo:.2f} to {hi:.2f}, "
+                               "data/shift.csv) vs the paper's 6.22: smaller")
     assert rec["verdict"] == "weaker"  # the paper's side of 1, more than 2x short of its size
+    # seeds on both sides of 1: the paper's own size at the point, yet no direction established
+    rows[1]["kl_knn"], rows[3]["kl_knn"] = 40.0, 8.0
+    pd.DataFrame(rows).to_csv(copy / findings.DATA / "shift.csv", index=False)
+    findings.write(copy)
+    rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 17)
+    assert "ratio 0.57 " in rec["basis"][0] and rec["basis"][0].endswith("vs the paper's 6.22: smaller")
+    assert rec["verdict"] == "weaker"  # without the interval: opposite, contradicted
 
 
 def test_a_null_claim_is_judged_inside_each_task_of_the_calibration_set(copy):

@@ -95,6 +95,19 @@ def test_saturation_ratio_and_provisional():
     assert v.provisional(3, 3, rerun="a weak GT") == ["to re-run: a weak GT"]
 
 
+def test_a_ratio_whose_seed_interval_holds_1_has_no_direction():
+    # seeds that agree: the interval lies above 1 and the point decides
+    tight = v.ratio_interval([20.1, 20.5, 20.3], [10.0, 10.4, 10.2])
+    assert 1.9 < tight[0] < 1.99 < tight[1] < 2.1
+    assert v.ratio_outcome(1.99, 2.2, tight) == "same" and v.ratio_outcome(1.99, 6.2, tight) == "smaller"
+    # seeds that spread across 1: a point on the paper's other side is not a contradiction
+    wide = v.ratio_interval([18.0, 21.0, 24.0], [17.0, 20.0, 23.0])
+    assert wide[0] < 1 < wide[1]
+    assert v.ratio_outcome(1.05, 0.48) == "opposite" and v.ratio_outcome(1.05, 0.48, wide) == "smaller"
+    assert v.ratio_outcome(1.3, 1.31, wide) == "smaller"  # nor the paper's size confirmed
+    assert v.ratio_interval([2.0], [1.0]) == (2.0, 2.0)
+
+
 def test_a_trend_is_judged_by_the_side_of_zero_its_interval_lies_on():
     from misreward.evaluation.verdicts import trend
 

@@ -79,15 +79,29 @@ def saturated(held_out_accuracies) -> bool:
     return any(a >= SATURATED_ACCURACY for a in held_out_accuracies)
 
 
-def ratio_outcome(ours: float, paper: float) -> str:
+def ratio_outcome(ours: float, paper: float, interval: tuple[float, float] | None = None) -> str:
     """A ratio against the paper's, compared as effects (log ratios, so that 1.06 is not "roughly"
     the paper's 1.31 although within a factor 2 of it): the same side of 1 with an effect within
-    ``SIZE_FACTOR`` of the paper's (same), the same side only (smaller), the other side (opposite)."""
+    ``SIZE_FACTOR`` of the paper's (same), the same side only (smaller), the other side (opposite).
+    With ``interval`` (ours over seeds, ``ratio_interval``): one that holds 1 has no direction
+    established, so smaller, whichever side the point lies on."""
     check(ours > 0 and paper > 0 and paper != 1, f"a ratio outcome needs positive ratios and a paper ratio other than 1; "
                                                  f"got ours {ours}, paper {paper}")
+    if interval is not None and interval[0] <= 1 <= interval[1]:
+        return "smaller"
     if (ours > 1) != (paper > 1):
         return "opposite"
     return "same" if 1 / SIZE_FACTOR <= math.log(ours) / math.log(paper) <= SIZE_FACTOR else "smaller"
+
+
+def ratio_interval(num, den, resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """A 95 % bootstrap interval of mean(num) / mean(den), each side's seeds resampled on its own."""
+    num, den = np.asarray(num, float), np.asarray(den, float)
+    check(len(num) >= 1 and len(den) >= 1, "a ratio interval needs values on both sides")
+    rng = np.random.default_rng(seed)
+    boot = (rng.choice(num, (resamples, len(num))).mean(1) / rng.choice(den, (resamples, len(den))).mean(1))
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return float(lo), float(hi)
 
 
 def trend(x, y, expected_sign: int, resamples: int = 2000, seed: int = 0) -> dict:

@@ -190,9 +190,15 @@ def _null_trend(spec: dict, studies: dict[str, list[dict]], basis: list[str]) ->
     return V.combine(outs) if outs else None
 
 
-def _export_ratio(spec: dict, studies: dict[str, list[dict]]) -> tuple[float, str] | None:
+def _level(v: float) -> str:
+    """A ratio's side as printed: one decimal from 10 up (a KL), three significant digits below (an EPIC distance)."""
+    return f"{v:.1f}" if abs(v) >= 10 else f"{v:.3g}"
+
+
+def _export_ratio(spec: dict, studies: dict[str, list[dict]]) -> tuple[float, str, tuple[float, float] | None] | None:
     """A ratio of two cells' seed means from a study's export: ``y`` at ``x`` = ``num`` over ``y`` at
-    ``x`` = ``den`` (e.g. the kNN KL with every distractor kept over none), and its provenance."""
+    ``x`` = ``den`` (e.g. the kNN KL with every distractor kept over none), its provenance, and its
+    95 % bootstrap interval over seeds (None with one seed a side: nothing to resample)."""
     def at(value, wanted) -> bool:  # a factor's value as exported: a number, or a name (a teacher)
         try:
             return float(value) == float(wanted)
@@ -206,9 +212,11 @@ def _export_ratio(spec: dict, studies: dict[str, list[dict]]) -> tuple[float, st
         return None
     num, den = (float(np.mean(side[k])) for k in ("num", "den"))
     seeds = min(len(side["num"]), len(side["den"]))
+    interval = V.ratio_interval(side["num"], side["den"]) if seeds > 1 else None
     where = "".join(f", {k} = {v}" for k, v in (spec.get("where") or {}).items())
-    return num / den, (f" ({spec['y']} at {spec['x']} = {spec['num']} / {spec['den']}{where}: {num:.1f} / {den:.1f}, "
-                       f"{seeds} seed{'s' if seeds != 1 else ''}, data/{spec['study']}.csv)")
+    bounds = f", 95 % {interval[0]:.2f} to {interval[1]:.2f}" if interval else ""
+    return num / den, (f" ({spec['y']} at {spec['x']} = {spec['num']} / {spec['den']}{where}: {_level(num)} / {_level(den)}, "
+                       f"{seeds} seed{'s' if seeds != 1 else ''}{bounds}, data/{spec['study']}.csv)"), interval
 
 
 # -- verdicts ----------------------------------------------------------------------------------
@@ -244,9 +252,9 @@ def judge(rec: dict, paper: dict, studies: dict) -> dict:
         # one ratio, or several (cells, readings); a ratio marked ``beside`` is reported, not judged
         outs = []
         for r in inp["ratio"] if isinstance(inp["ratio"], list) else [inp["ratio"]]:
-            ours = _export_ratio(r["from"], studies) if "from" in r else (r["ours"], "")
+            ours = _export_ratio(r["from"], studies) if "from" in r else (r["ours"], "", None)
             if ours is not None:
-                o = V.ratio_outcome(ours[0], r["paper"])
+                o = V.ratio_outcome(ours[0], r["paper"], ours[2])
                 outs += [] if r.get("beside") else [o]
                 label = f"{r['label']}: " if r.get("label") else ""
                 basis.append(f"{label}ratio {ours[0]:.2f}{ours[1]} vs the paper's {r['paper']:.2f}: {o}"
@@ -364,10 +372,15 @@ def cells_table(rows: list[dict], by: list[str], show: list[str] = ()) -> str:
         lines.append("| " + " | ".join(str(r[b]) for b in by) + f" | {r['n_seeds']} | {r['test_acc']:.3f} | "
                      f"{r['learned_pref']:.3g} / {r['learned_gt']:.3g} | {fmt_ci(r, 'true_pref')} | {r['true_gt']:.2f} | "
                      f"{fmt_ci(r, 'success_pref')} / {r['success_gt']:.2f} | {int(g['misidentified'].sum())} of {len(g)} |"
-                     + f" {int(f.sum())} of {len(f)} |" * probed + "".join(f" {fmt_ci(r, c, 1)} |" for c in show))
+                     + f" {int(f.sum())} of {len(f)} |" * probed + "".join(f" {fmt_ci(r, c, _digits(r[c]))} |" for c in show))
     if probed:
         lines += ["", confusion_line(flags, df["misidentified"])]
     return "\n".join(lines)
+
+
+def _digits(value: float) -> int:
+    """Decimals for a shown column: 1 for a KL in the tens, 3 for a distance or accuracy below 1."""
+    return 1 if abs(value) >= 10 else 2 if abs(value) >= 1 else 3
 
 
 def confusion_line(flags, misidentified) -> str:
