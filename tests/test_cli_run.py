@@ -26,6 +26,20 @@ def test_run_prints_table_and_writes_report(tmp_path, capsys):
     assert "2 reward models: 1 trained" in out
     assert (f"  1 reacher reward on 12 training trajectories, minibatch: ≈ {seconds / 3600:.1f} core-hours at "
             f"{seconds:.0f} s each (median of 1 finished here)") in out
+    # a deeper reward is priced by its multiply-accumulates per step, not at the timed one's median
+    from misreward.pipeline.plan import STEP_COST_MACS, reward_macs
+
+    config = json.loads(next((tmp_path / "stages" / "rewards").glob("*/config.json")).read_text())["config"]
+    width = len(config["features"])
+    timed, deep = reward_macs(config["reward"]["hidden"], width), reward_macs((256, 256, 256), width)
+    expected = seconds * (STEP_COST_MACS + deep) / (STEP_COST_MACS + timed)
+    assert main([*args[:args.index("--seeds")], "--seeds", "2", *args[args.index("--seeds") + 2:], "--plan",
+                 "--set", "reward.hidden=256,256,256"]) == 0
+    out = capsys.readouterr().out
+    assert "2 reward models: 0 trained" in out and expected > 3 * seconds
+    assert (f"  2 reacher rewards on 12 training trajectories, minibatch: ≈ {2 * expected / 3600:.1f} core-hours at "
+            f"{f'{expected / 60:.1f} min' if expected >= 60 else f'{expected:.0f} s'} each (median of 1 finished here)") in out
+    assert reward_macs((), 5) == 5 and reward_macs((128, 64), 5) == 5 * 128 + 128 * 64 + 64
 
 
 def test_run_rejects_bad_options_in_one_line(tmp_path, capsys):

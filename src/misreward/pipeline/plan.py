@@ -37,12 +37,26 @@ class PolicyPlan:
 
 RewardKind = tuple[str, int, bool]  # (task, training trajectories of its dataset, per-pair recipe)
 
+# A reward's training time grows with its multiply-accumulates per step (``reward_macs``) plus a cost
+# per step that does not (the per-pair loop, Adam): measured on Feeding M, per-pair, one core
+# (benchmarks/reward_lr.py, 2026-12-25, AMD EPYC), an epoch of 128x64 took 7.04 CPU s and one of
+# 256x256x256 44.6: the fixed cost is worth ~10,700 MACs. A deeper reward than the ones timed is
+# priced by this, not at their median.
+STEP_COST_MACS = 10_700
+
+
+def reward_macs(hidden, n_features: int) -> int:
+    """Multiply-accumulates per step of a reward MLP (``hidden`` empty: linear)."""
+    sizes = [int(n_features), *(int(h) for h in hidden), 1]
+    return sum(a * b for a, b in zip(sizes, sizes[1:]))
+
 
 @dataclass
 class Plan:
     policies: dict[str, PolicyPlan] = field(default_factory=dict)  # stage name -> policy
     rewards: dict[str, bool] = field(default_factory=dict)  # reward stage name -> finished
     reward_kinds: dict[str, RewardKind] = field(default_factory=dict)  # reward stage name -> what prices it
+    reward_macs: dict[str, int] = field(default_factory=dict)  # reward stage name -> its model's MACs per step
 
     def steps_left_by_backend(self) -> dict[tuple[str, str, str], int]:
         """(task, algo, backend) -> env steps still to train."""
@@ -87,20 +101,24 @@ class Plan:
             else:
                 timing = f"no finished {kind} policy here to time it"
             out.append(f"  {task} {algo}{f' ({backend})' if named else ''}: {steps:,} env steps left, {timing}")
-        left: dict[RewardKind, int] = {}
+        left: dict[RewardKind, list[str]] = {}
         for name, done in self.rewards.items():
             if not done and name in self.reward_kinds:
-                left[self.reward_kinds[name]] = left.get(self.reward_kinds[name], 0) + 1
+                left.setdefault(self.reward_kinds[name], []).append(name)
         timed = reward_seconds(stages)
         # an empty cache times nothing: the first line's count says all there is to say
-        for kind, n in sorted(left.items()) if any(k in timed for k in left) else []:
+        for kind, names in sorted(left.items()) if any(k in timed for k in left) else []:
             task, trajectories, per_pair = kind
+            n = len(names)
             what = f"{task} reward{'s' if n > 1 else ''} on {trajectories} training trajectories, {'per-pair' if per_pair else 'minibatch'}"
             if kind in timed:
-                each = statistics.median(timed[kind])
-                hours += n * each / 3600
-                timing = (f"≈ {n * each / 3600:.1f} core-hours at {f'{each / 60:.1f} min' if each >= 60 else f'{each:.0f} s'} "
-                          f"each (median of {len(timed[kind])} finished here)")
+                each = [_reward_seconds(timed[kind], self.reward_macs.get(name)) for name in names]
+                hours += sum(each) / 3600
+                if max(each) - min(each) < 0.01 * max(each):  # one model size
+                    at = f"at {_duration(each[0])} each"
+                else:
+                    at = f"{_duration(min(each))} to {_duration(max(each))} each by model size"
+                timing = f"≈ {sum(each) / 3600:.1f} core-hours{'' if at.startswith('at') else ','} {at} (median of {len(timed[kind])} finished here)"
             else:
                 timing = "none finished here to time them"
             out.append(f"  {n} {what}: {timing}")
@@ -129,10 +147,30 @@ def measured_rate(stages: Path, task: str, algo: str, backend: str = DEFAULT_BAC
     return (statistics.median(rates) if rates else None), len(rates), sizes
 
 
-def reward_seconds(stages: Path) -> dict[RewardKind, list[float]]:
-    """The training seconds of every finished reward stage under ``stages`` whose dataset stage is
-    there too, by kind (task, training trajectories, per-pair recipe)."""
-    out: dict[RewardKind, list[float]] = {}
+def _duration(seconds: float) -> str:
+    return f"{seconds / 60:.1f} min" if seconds >= 60 else f"{seconds:.0f} s"
+
+
+def _reward_seconds(timed: list[tuple[float, int | None]], macs: int | None) -> float:
+    """A reward's expected training seconds from the finished ones of its kind: their median, scaled
+    from seconds per (``STEP_COST_MACS`` + MACs) where both its size and theirs are known."""
+    sized = [s / (STEP_COST_MACS + m) for s, m in timed if m is not None]
+    if macs is None or not sized:
+        return statistics.median(s for s, _ in timed)
+    return statistics.median(sized) * (STEP_COST_MACS + macs)
+
+
+def _config_macs(config: dict) -> int | None:
+    """A reward stage config's MACs per step (None where it names no feature list, e.g. a drop stage)."""
+    reward, features = config.get("reward"), config.get("features")
+    hidden = getattr(reward, "hidden", None) if not isinstance(reward, dict) else reward.get("hidden")
+    return reward_macs(hidden, len(features)) if isinstance(features, list) and hidden is not None else None
+
+
+def reward_seconds(stages: Path) -> dict[RewardKind, list[tuple[float, int | None]]]:
+    """The training seconds (and MACs per step) of every finished reward stage under ``stages`` whose
+    dataset stage is there too, by kind (task, training trajectories, per-pair recipe)."""
+    out: dict[RewardKind, list[tuple[float, int | None]]] = {}
     for d in sorted((Path(stages) / "rewards").glob("*")):
         if not (is_done(d) and (d / "metrics.json").exists()):
             continue
@@ -142,7 +180,7 @@ def reward_seconds(stages: Path) -> dict[RewardKind, list[float]]:
         if seconds and (dataset / "config.json").exists():
             data = read_json(dataset / "config.json")["config"]
             kind = (data["task"], int(data["counts"]["train"]), config.get("reward", {}).get("batch_pairs") == 1)
-            out.setdefault(kind, []).append(float(seconds))
+            out.setdefault(kind, []).append((float(seconds), _config_macs(config)))
     return out
 
 
@@ -157,6 +195,9 @@ def add_config(plan: Plan, stages: Path, cfg: PipelineConfig) -> None:
             if data is not None:
                 plan.reward_kinds.setdefault(node.name, (data["task"], int(data["counts"]["train"]),
                                                          node.config["reward"].batch_pairs == 1))
+                macs = _config_macs(node.config)
+                if macs is not None:
+                    plan.reward_macs.setdefault(node.name, macs)
         elif node.kind in ("policies", "rounds") and node.name not in plan.policies:
             rl = node.config["rl"]
             done = rl.steps if is_done(directory) else _pieces_done(directory)
