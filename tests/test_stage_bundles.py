@@ -66,6 +66,11 @@ def test_an_unfinished_policys_pieces_go_on_elsewhere_to_the_unbroken_weights(ma
         export_stages(killed, tmp_path / "p.tar.gz")
     index = export_stages(killed, tmp_path / "p.tar.gz", pieces=True)
     assert index["pieces"] == [f"policies/.{stage.name}.pieces"] and index["stages"] == []
+    # --hash and --kind choose the unfinished stages whose pieces travel as they choose finished ones
+    assert export_stages(killed, tmp_path / "h.tar.gz", pieces=True, hashes=(stage.name[:6],))["pieces"] == index["pieces"]
+    with pytest.raises(MisrewardError, match="nothing to export"):
+        export_stages(killed, tmp_path / "x.tar.gz", pieces=True, hashes=("f" * 12 if stage.name[0] != "f" else "0" * 12,))
+    assert export_stages(killed, tmp_path / "k.tar.gz", pieces=True, kinds=("policies",))["pieces"] == index["pieces"]
     summary = import_stages(tmp_path / "p.tar.gz", tmp_path / "next")
     assert summary.pieces == index["pieces"]
     carried = tmp_path / "next" / "stages" / "policies" / f".{stage.name}.pieces" / "piece_000.pt"

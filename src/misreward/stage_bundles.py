@@ -161,7 +161,7 @@ def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: t
                   pieces: bool = False, not_in: tuple[Path, ...] = (), reward_states: bool = False) -> dict:
     """Pack ``root``'s finished stages (only ``kinds`` / hashes starting with one of ``hashes``
     where given; none a bundle in ``not_in`` holds) into ``file``; with ``pieces``, also the pieces
-    of its unfinished policies and rewards; with ``reward_states``, each chosen finished reward that
+    of its unfinished policies and rewards (chosen by the same ``kinds`` and ``hashes``); with ``reward_states``, each chosen finished reward that
     kept its final training state travels as that state instead of its stage (a rerun rebuilds the
     stage from it in seconds; a Feeding L reward's 0.2 MB against 6 MB). Only the files a pieces
     folder may hold are packed (no temporary file of a killed write). Each stage is verified with digests first; a damaged one is
@@ -184,7 +184,9 @@ def export_stages(root: Path, file: Path, kinds: tuple[str, ...] = (), hashes: t
     states = [pieces_dir(info.directory) for info in chosen if reward_states and info.kind == "rewards"]
     states = [d for d in states if (d / REWARD_STATE).is_file()]
     chosen = [info for info in chosen if pieces_dir(info.directory) not in states]
-    loose = (_pieces_dirs(root) if pieces else []) + states
+    unfinished = [d for d in _pieces_dirs(root) if (not kinds or d.parent.name in kinds)
+                  and (not hashes or _PIECES.fullmatch(d.name).group(1).startswith(tuple(hashes)))] if pieces else []
+    loose = unfinished + states
     index = {"format": FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "misreward": _version(),
              "stages": [{"path": info.path, "bytes": info.bytes} for info in chosen],
              "pieces": [f"{d.parent.name}/{d.name}" for d in loose]}
