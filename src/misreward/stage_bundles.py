@@ -69,7 +69,7 @@ class ImportSummary:
     def line(self) -> str:
         out = f"imported {len(self.added)} stages, kept {len(self.kept)} already finished here"
         if self.pieces:
-            out += f", placed the pieces of {len(self.pieces)} unfinished stages"
+            out += f", placed the pieces or saved training states of {len(self.pieces)} more"
         if self.rejected:
             out += f"; rejected {len(self.rejected)}: " + "; ".join(f"{p} ({why})" for p, why in self.rejected.items())
         return out

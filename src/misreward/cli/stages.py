@@ -28,7 +28,7 @@ def _export(args) -> None:
                           args.reward_states)
     size = sum(s["bytes"] for s in index["stages"])
     print(f"exported {len(index['stages'])} stages ({size / 1e6:.1f} MB before compression)"
-          + (f" and the pieces of {len(index['pieces'])} unfinished stages" if index["pieces"] else "")
+          + (f" and the pieces or saved training states of {len(index['pieces'])} more" if index["pieces"] else "")
           + f" to {args.file}")
 
 
@@ -50,7 +50,8 @@ def add_commands(sub) -> None:
     ex.add_argument("file", type=Path, help="the bundle to write (.tar.gz)")
     ex.add_argument("--kind", action="append", default=[], help="only stages of this kind (policies, rewards, ...); repeatable")
     ex.add_argument("--hash", action="append", default=[], help="only stages whose hash starts so; repeatable")
-    ex.add_argument("--pieces", action="store_true", help="also the resumable pieces of policies and reward models not finished yet")
+    ex.add_argument("--pieces", action="store_true", help="also the resumable pieces of policies and reward models not finished yet "
+                                                           "(those --kind and --hash choose)")
     ex.add_argument("--reward-states", action="store_true",
                     help="finished reward models as their final training state, from which the rerun rebuilds each "
                          "in seconds (0.2 MB against 6 MB for a Feeding L reward), where they kept one")
