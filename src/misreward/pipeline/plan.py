@@ -114,11 +114,9 @@ class Plan:
             if kind in timed:
                 each = [_reward_seconds(timed[kind], self.reward_macs.get(name)) for name in names]
                 hours += sum(each) / 3600
-                if max(each) - min(each) < 0.01 * max(each):  # one model size
-                    at = f"at {_duration(each[0])} each"
-                else:
-                    at = f"{_duration(min(each))} to {_duration(max(each))} each by model size"
-                timing = f"≈ {sum(each) / 3600:.1f} core-hours{'' if at.startswith('at') else ','} {at} (median of {len(timed[kind])} finished here)"
+                at = (f" at {_duration(each[0])} each" if max(each) - min(each) < 0.01 * max(each)  # one model size
+                      else f", {_duration(min(each))} to {_duration(max(each))} each by model size")
+                timing = f"≈ {sum(each) / 3600:.1f} core-hours{at} (median of {len(timed[kind])} finished here)"
             else:
                 timing = "none finished here to time them"
             out.append(f"  {n} {what}: {timing}")

@@ -190,11 +190,6 @@ def _null_trend(spec: dict, studies: dict[str, list[dict]], basis: list[str]) ->
     return V.combine(outs) if outs else None
 
 
-def _level(v: float) -> str:
-    """A ratio's side as printed: one decimal from 10 up (a KL), three significant digits below (an EPIC distance)."""
-    return f"{v:.1f}" if abs(v) >= 10 else f"{v:.3g}"
-
-
 def _export_ratio(spec: dict, studies: dict[str, list[dict]]) -> tuple[float, str, tuple[float, float] | None] | None:
     """A ratio of two cells' seed means from a study's export: ``y`` at ``x`` = ``num`` over ``y`` at
     ``x`` = ``den`` (e.g. the kNN KL with every distractor kept over none), its provenance, and its
@@ -215,7 +210,7 @@ def _export_ratio(spec: dict, studies: dict[str, list[dict]]) -> tuple[float, st
     interval = V.ratio_interval(side["num"], side["den"]) if seeds > 1 else None
     where = "".join(f", {k} = {v}" for k, v in (spec.get("where") or {}).items())
     bounds = f", 95 % {interval[0]:.2f} to {interval[1]:.2f}" if interval else ""
-    return num / den, (f" ({spec['y']} at {spec['x']} = {spec['num']} / {spec['den']}{where}: {_level(num)} / {_level(den)}, "
+    return num / den, (f" ({spec['y']} at {spec['x']} = {spec['num']} / {spec['den']}{where}: {num:.{_digits(num)}f} / {den:.{_digits(den)}f}, "
                        f"{seeds} seed{'s' if seeds != 1 else ''}{bounds}, data/{spec['study']}.csv)"), interval
 
 
@@ -379,7 +374,7 @@ def cells_table(rows: list[dict], by: list[str], show: list[str] = ()) -> str:
 
 
 def _digits(value: float) -> int:
-    """Decimals for a shown column: 1 for a KL in the tens, 3 for a distance or accuracy below 1."""
+    """Decimals for a number shown by its size: 1 for a KL in the tens, 3 for a distance or accuracy below 1."""
     return 1 if abs(value) >= 10 else 2 if abs(value) >= 1 else 3
 
 
