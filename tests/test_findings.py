@@ -363,3 +363,22 @@ def test_a_run_the_paper_reports_only_by_its_reading_is_judged_by_our_verdict(co
     (copy / findings.DATA / "findings.json").write_text(json.dumps(recs))
     with pytest.raises(MisrewardError, match="finding 31: a paper reading is 'misidentified' or 'not misidentified'; got 'feeds'"):
         findings.write(copy)
+
+
+def test_a_study_page_shows_its_findings_rows_as_the_summary_judges_them(copy):
+    page = copy / "docs" / "studies" / "klpenalty.md"
+    page.write_text(page.read_text() + "\n<!-- findings 38,40-41 -->\nstale\n<!-- /findings -->\nafter\n")
+    data = copy / findings.DATA / "findings.json"
+    records = json.loads(data.read_text())
+    row40 = next(r for r in records if r["id"] == 40)
+    row40["ours"] = "a new measurement"
+    data.write_text(json.dumps(records, ensure_ascii=False, indent=1) + "\n")
+    findings.write(copy)
+    block = page.read_text().split("<!-- findings 38,40-41 -->\n")[1].split("\n<!-- /findings -->")[0].splitlines()
+    assert [line.split(" | ")[0] for line in block[2:]] == ["| 38", "| 40", "| 41"]
+    assert "| a new measurement |" in block[3]
+    summary = {line.split(" | ")[0]: line for line in (copy / findings.PAGE).read_text().splitlines() if line.startswith("| 40 |")}
+    assert block[3].split(" | ")[-1] == summary["| 40"].split(" | ")[-2] + " |"  # the page's verdict is the summary's
+    page.write_text(page.read_text().replace("findings 38,40-41", "findings 38,99"))
+    with pytest.raises(MisrewardError, match=r"row\(s\) 99 that findings.json does not have"):
+        findings.write(copy)

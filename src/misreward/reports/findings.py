@@ -306,16 +306,22 @@ def seeds_text(rec: dict) -> str:
     return "—" if s["paper"] is None else f"{s['ours']} / {s['paper']}"
 
 
-def summary_table(records: list[dict]) -> str:
-    head = ["#", "finding (paper section)", "paper", "ours", "budget", "seeds (ours / paper's)", "recipe (paper's / ours)",
-            "verdict (inputs)", "why / what it would take"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+def _recipe_text(r: dict) -> str:
+    return r["recipe"]["paper"] + " / " + ("the same" if r["recipe"]["ours"] == r["recipe"]["paper"] else r["recipe"]["ours"])
+
+
+COLUMNS = {"#": lambda r: r["id"], "finding (paper section)": lambda r: f"{r['finding']} ({r['section']})",
+           "paper": lambda r: r["paper"], "ours": lambda r: r["ours"], "budget": lambda r: r["budget"]["text"],
+           "seeds (ours / paper's)": seeds_text, "recipe (paper's / ours)": _recipe_text,
+           "verdict (inputs)": lambda r: verdict_text(r) + (" — " + "; ".join(r["basis"]) if r["basis"] else ""),
+           "why / what it would take": lambda r: r["why"]}
+PAGE_COLUMNS = [c for c in COLUMNS if c not in ("recipe (paper's / ours)", "why / what it would take")]
+
+
+def summary_table(records: list[dict], columns: list[str] = list(COLUMNS)) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for r in records:
-        recipe = r["recipe"]["paper"] + " / " + ("the same" if r["recipe"]["ours"] == r["recipe"]["paper"] else r["recipe"]["ours"])
-        verdict = verdict_text(r) + (" — " + "; ".join(r["basis"]) if r["basis"] else "")
-        cells = [r["id"], f"{r['finding']} ({r['section']})", r["paper"], r["ours"], r["budget"]["text"], seeds_text(r),
-                 recipe, verdict, r["why"]]
-        lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
+        lines.append("| " + " | ".join(_cell(COLUMNS[c](r)) for c in columns) + " |")
     return "\n".join(lines)
 
 
@@ -387,13 +393,36 @@ def confusion_line(flags, misidentified) -> str:
             f"{int((~f & m).sum())}, neither {int((~f & ~m).sum())}.")
 
 
-def study_pages(root: Path, studies: dict[str, list[dict]]) -> dict[Path, str]:
-    """Every study page with a ``<!-- cells NAME by=COLS -->`` … ``<!-- /cells -->`` block, that block
-    regenerated from ``data/NAME.csv``."""
+FINDINGS = re.compile(r"(<!-- findings (?P<ids>[0-9][0-9,-]*) -->\n).*?(<!-- /findings -->)", re.S)
+
+
+def _ids(spec: str) -> list[int]:
+    """``"1,2,8-13"`` -> [1, 2, 8, ..., 13]."""
+    out = []
+    for part in spec.split(","):
+        lo, _, hi = part.partition("-")
+        out += range(int(lo), int(hi or lo) + 1)
+    return out
+
+
+def findings_table(records: list[dict], ids: list[int]) -> str:
+    """A study page's own findings: the summary's rows ``ids``, so a page cannot give a verdict
+    the summary does not."""
+    by_id = {r["id"]: r for r in records}
+    unknown = [i for i in ids if i not in by_id]
+    check(not unknown, f"findings block names row(s) {', '.join(map(str, unknown))} that findings.json does not have "
+                       f"(rows 1 to {max(by_id)}); fix the block's ids")
+    return summary_table([by_id[i] for i in ids], PAGE_COLUMNS)
+
+
+def study_pages(root: Path, studies: dict[str, list[dict]], records: list[dict]) -> dict[Path, str]:
+    """Every study page with generated blocks, each regenerated: ``<!-- cells NAME by=COLS -->`` …
+    ``<!-- /cells -->`` from ``data/NAME.csv``; ``<!-- findings IDS -->`` … ``<!-- /findings -->``
+    from the findings rows IDS (e.g. ``14-19``)."""
     out = {}
     for path in sorted((root / PAGE.parent).glob("*.md")):
         text = path.read_text()
-        if "<!-- cells " not in text:
+        if "<!-- cells " not in text and "<!-- findings " not in text:
             continue
 
         def table(m):
@@ -402,6 +431,7 @@ def study_pages(root: Path, studies: dict[str, list[dict]]) -> dict[Path, str]:
             show = m["show"].split(",") if m["show"] else []
             return m.group(1) + cells_table(studies[m["name"]], m["by"].split(","), show) + "\n" + m.group(5)
 
+        text = FINDINGS.sub(lambda m: m.group(1) + findings_table(records, _ids(m["ids"])) + "\n" + m.group(3), text)
         out[path.relative_to(root)] = CELLS.sub(table, text)
     return out
 
@@ -416,7 +446,7 @@ def rendered(root: Path) -> dict[Path, str]:
     page = (root / PAGE).read_text()
     page = _between(_between(page, "summary", summary_table(records)), "count", count_line(records))
     out[PAGE] = page
-    out.update({rel: text for rel, text in study_pages(root, study_cells(root / DATA)).items() if rel != PAGE})
+    out.update({rel: text for rel, text in study_pages(root, study_cells(root / DATA), records).items() if rel != PAGE})
     top = root / TOP
     if top.exists() and MARKERS["top"][0] in (text := top.read_text()):
         out[TOP] = _between(text, "top", count_line(records))
