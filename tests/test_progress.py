@@ -44,6 +44,19 @@ def test_a_bar_beats_while_it_runs_and_removes_its_beat_when_closed(tmp_path, mo
     assert heartbeats(tmp_path) == [] and not list(tmp_path.iterdir())
 
 
+
+def test_each_driver_beats_into_its_own_folder_and_a_gone_drivers_is_swept(tmp_path):
+    # two studies on one out folder: each status line reads only its own driver's bars
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    host = socket.gethostname()
+    for pid in (dead.pid, os.getpid() + 10**7):  # gone from this host; not a pid (too large)
+        (tmp_path / f"{host}-{pid}").mkdir()
+    (tmp_path / "other-host-1").mkdir()
+    mine = progress.beats_dir(tmp_path)
+    assert mine == tmp_path / f"{host}-{os.getpid()}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["other-host-1"]  # only another host's is left
+
 def test_a_dead_process_beat_is_ignored(tmp_path):
     # Another host's beat: only its age tells.
     beat = {"desc": "elsewhere", "unit": "step", "done": 1, "total": 2, "started": 0.0, "elapsed": 1.0, "updated": 1000.0,

@@ -12,6 +12,7 @@ import json
 import logging
 import multiprocessing
 import os
+import shutil
 import signal
 import socket
 import sys
@@ -69,6 +70,16 @@ def heartbeats(directory: Path, now: float | None = None) -> list[dict]:
         elif now - beat["updated"] <= BEAT_MAX_AGE:
             beats.append(beat)
     return sorted(beats, key=lambda b: b["started"])
+
+
+def beats_dir(root: Path) -> Path:
+    """This process's heartbeat folder under ``root``: one per driver, so two studies sharing an out
+    folder do not show each other's bars; the folders of drivers gone from this host are removed."""
+    host = socket.gethostname()
+    for old in Path(root).glob(f"{host}-*"):
+        if old.is_dir() and old.name[len(host) + 1:].isdigit() and not _alive(int(old.name[len(host) + 1:])):
+            shutil.rmtree(old, ignore_errors=True)
+    return Path(root) / f"{host}-{os.getpid()}"
 
 
 def _alive(pid: int) -> bool:

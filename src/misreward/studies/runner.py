@@ -27,14 +27,14 @@ from misreward.evaluation.table import verdict
 from misreward.pipeline.config import PipelineConfig
 from misreward.pipeline.execute import InProcess, Job, execute, is_population, run_jobs
 from misreward.pipeline.graph import Node, graph, upstream
-from misreward.progress import PROGRESS_DIR_ENV, StatusLine, sigterm_as_interrupt
+from misreward.progress import PROGRESS_DIR_ENV, StatusLine, beats_dir, sigterm_as_interrupt
 from misreward.studies import store
 from misreward.studies.definitions import Cell, Study, build_cells, get_study, hidden_label
 from misreward.validation import check_value
 
 log = logging.getLogger("misreward")
 RETRIES = 1  # a failed job is retried this many times before it is reported
-BEATS_DIR = ".progress"  # under a study's out: the heartbeats of its Ray jobs' progress bars
+BEATS_DIR = ".progress"  # under a study's out: the heartbeats of its Ray jobs' progress bars, a folder per driver
 
 
 def shared_nodes(cells: list[Cell]) -> dict[str, Node]:
@@ -381,7 +381,7 @@ def run_study(study: Study | str, out, preset: str | None = None, task: str | No
     if workers == 0:  # the bars log in this process
         runner, beats = _InProcess(), None
     else:
-        beats = out / BEATS_DIR
+        beats = beats_dir(out / BEATS_DIR)
         ray = init_ray(address)
         slots = workers or max(1, int(ray.cluster_resources().get("CPU", 1) // cpus_per_cell))
         runner = RayRunner(slots, cpus_per_cell, workers, beats)
