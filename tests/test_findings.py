@@ -337,6 +337,17 @@ def test_several_ratios_are_judged_together_and_a_beside_one_only_reported(copy)
     (copy / findings.DATA / "findings.json").write_text(json.dumps(rec_all))
     findings.write(copy)
     assert next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 28)["verdict"] == "weaker"
+    # an outcome judged in words (an RL result no ratio measures) is judged beside the ratios: with a
+    # ratio of the paper's size, the finding is the paper's only where the words say so too
+    for judged, verdict in (("same", "reproduced"), ("opposite", "weaker")):
+        rec_all = json.loads((copy / findings.DATA / "findings.json").read_text())
+        next(r for r in rec_all if r["id"] == 28)["inputs"] = {"outcome": judged, "judged": "PREF as in the paper",
+                                                               "ratio": [ratio("full")]}
+        (copy / findings.DATA / "findings.json").write_text(json.dumps(rec_all))
+        findings.write(copy)
+        rec = next(r for r in json.loads((copy / findings.DATA / "findings.json").read_text()) if r["id"] == 28)
+        assert rec["basis"][0] == f"{judged}: PREF as in the paper" and rec["basis"][1].endswith(": same")
+        assert rec["verdict"] == verdict
 
 
 def test_a_run_the_paper_reports_only_by_its_reading_is_judged_by_our_verdict(copy):

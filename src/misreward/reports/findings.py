@@ -244,8 +244,11 @@ def judge(rec: dict, paper: dict, studies: dict) -> dict:
     elif inp.get("null_trend"):
         outcome = _null_trend(inp["null_trend"], studies, basis)
     elif "ratio" in inp:
-        # one ratio, or several (cells, readings); a ratio marked ``beside`` is reported, not judged
-        outs = []
+        # one ratio, or several (cells, readings); a ratio marked ``beside`` is reported, not judged;
+        # an outcome judged in words (what no ratio measures, e.g. an RL result) joins them
+        outs = [outcome] if outcome else []
+        if outcome:
+            basis.append(f"{outcome}: {inp['judged']}")
         for r in inp["ratio"] if isinstance(inp["ratio"], list) else [inp["ratio"]]:
             ours = _export_ratio(r["from"], studies) if "from" in r else (r["ours"], "", None)
             if ours is not None:
