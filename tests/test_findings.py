@@ -190,6 +190,14 @@ def test_a_study_page_table_is_generated_from_its_export(copy):
     pd.DataFrame([{**r, "kl_knn": 0.2 + 0.01 * r["seed"]} for r in rows]).to_csv(copy / findings.DATA / "curve.csv", index=False)
     findings.write(copy)
     assert page.read_text().split("cells curve by=distractors_kept show=kl_knn -->\n")[1].splitlines()[2].endswith("| 0.210 [0.200, 0.220] |")
+    # a block of some rows only (one size of a study that ran several)
+    page.write_text(page.read_text().replace("cells curve by=distractors_kept show=kl_knn -->", "cells curve by=distractors_kept where=distractors_kept:1 -->"))
+    findings.write(copy)
+    lines = page.read_text().split("where=distractors_kept:1 -->\n")[1].splitlines()
+    assert lines[2].startswith("| 1 | 3 |") and lines[3] == "<!-- /cells -->"
+    page.write_text(page.read_text().replace("where=distractors_kept:1", "where=distractors_kept:7"))
+    with pytest.raises(MisrewardError, match="no rows of data/curve.csv where distractors_kept:7"):
+        findings.write(copy)
     page.write_text(page.read_text().replace("cells curve", "cells nothing"))
     with pytest.raises(MisrewardError, match="no export data/nothing.csv"):
         findings.write(copy)

@@ -346,7 +346,8 @@ def _between(text: str, key: str, body: str) -> str:
     return pattern.sub(lambda _: f"{start}\n{body}\n{end}", text, count=1)
 
 
-CELLS = re.compile(r"(<!-- cells (?P<name>[A-Za-z0-9_.-]+) by=(?P<by>[A-Za-z0-9_,]+)(?: show=(?P<show>[A-Za-z0-9_,]+))? -->\n)"
+CELLS = re.compile(r"(<!-- cells (?P<name>[A-Za-z0-9_.-]+) by=(?P<by>[A-Za-z0-9_,]+)(?: show=(?P<show>[A-Za-z0-9_,]+))?"
+                   r"(?: where=(?P<where>[A-Za-z0-9_]+:[A-Za-z0-9_.+:-]+(?:,[A-Za-z0-9_]+:[A-Za-z0-9_.+:-]+)*))? -->\n)"
                    r".*?(<!-- /cells -->)", re.S)
 CELL_METRICS = ("test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt", "success_pref", "success_gt")
 
@@ -419,8 +420,9 @@ def findings_table(records: list[dict], ids: list[int]) -> str:
 
 
 def study_pages(root: Path, studies: dict[str, list[dict]], records: list[dict]) -> dict[Path, str]:
-    """Every study page with generated blocks, each regenerated: ``<!-- cells NAME by=COLS -->`` …
-    ``<!-- /cells -->`` from ``data/NAME.csv``; ``<!-- findings IDS -->`` … ``<!-- /findings -->``
+    """Every study page with generated blocks, each regenerated: ``<!-- cells NAME by=COLS
+    [show=COLS] [where=COL:VALUE,...] -->`` … ``<!-- /cells -->`` from ``data/NAME.csv`` (its rows
+    with those values, where given); ``<!-- findings IDS -->`` … ``<!-- /findings -->``
     from the findings rows IDS (e.g. ``14-19``)."""
     out = {}
     for path in sorted((root / PAGE.parent).glob("*.md")):
@@ -432,7 +434,10 @@ def study_pages(root: Path, studies: dict[str, list[dict]], records: list[dict])
             check(m["name"] in studies, f"{path.name}: no export data/{m['name']}.csv for its cells table; "
                                         f"run `misreward findings --export ROOT --study S --name {m['name']}`")
             show = m["show"].split(",") if m["show"] else []
-            return m.group(1) + cells_table(studies[m["name"]], m["by"].split(","), show) + "\n" + m.group(5)
+            where = dict(kv.split(":", 1) for kv in m["where"].split(",")) if m["where"] else {}
+            rows = _where(studies[m["name"]], {"where": where})
+            check(bool(rows), f"{path.name}: no rows of data/{m['name']}.csv where {m['where']}; fix the block's where=")
+            return m.group(1) + cells_table(rows, m["by"].split(","), show) + "\n" + m.group(6)
 
         text = FINDINGS.sub(lambda m: m.group(1) + findings_table(records, _ids(m["ids"])) + "\n" + m.group(3), text)
         out[path.relative_to(root)] = CELLS.sub(table, text)
