@@ -41,6 +41,10 @@ def test_a_bar_beats_while_it_runs_and_removes_its_beat_when_closed(tmp_path, mo
         assert (beat["done"], beat["total"]) == (250, 1000)
         # A quarter done after 100 s: 300 s left.
         assert describe(beat) == "expert (1 ppo policies, feeding): 25% of 1,000 steps, ETA 5m00s"
+        bar.update(760)  # a whole last rollout runs past the total: no time is left, not a negative one
+        bar._write_beat()
+        (beat,) = heartbeats(tmp_path)
+        assert describe(beat) == "expert (1 ppo policies, feeding): 101% of 1,000 steps, ETA 0m00s"
     assert heartbeats(tmp_path) == [] and not list(tmp_path.iterdir())
 
 

@@ -97,7 +97,8 @@ def _alive(pid: int) -> bool:
 def describe(beat: dict) -> str:
     """``desc: 41% of 1,000,000 steps, ETA 22m10s`` for a beat."""
     done, total = beat["done"], beat["total"]
-    eta = duration(beat["elapsed"] * (total - done) / done) if done else "?"
+    # a rollout-based trainer ends on a whole rollout, a little past its total: nothing is left then
+    eta = duration(beat["elapsed"] * max(total - done, 0) / done) if done else "?"
     return f"{beat['desc']}: {100 * done / total:.0f}% of {total:,} {beat['unit']}s, ETA {eta}"
 
 
@@ -173,7 +174,7 @@ class Progress:
             self.bar.update(n)
         elif self.n / self.total >= self._next_log:
             elapsed = time.time() - self.start
-            eta = elapsed * (self.total - self.n) / max(self.n, 1)
+            eta = elapsed * max(self.total - self.n, 0) / max(self.n, 1)
             log.info("%s: %d/%d %s (%.0f%%), %.0fs elapsed, ETA %.0fs",
                      self.desc, self.n, self.total, self.unit, 100 * self.n / self.total, elapsed, eta)
             while self._next_log <= self.n / self.total:
