@@ -77,7 +77,8 @@ def beats_dir(root: Path) -> Path:
     folder do not show each other's bars; the folders of drivers gone from this host are removed."""
     host = socket.gethostname()
     for old in Path(root).glob(f"{host}-*"):
-        if old.is_dir() and old.name[len(host) + 1:].isdigit() and not _alive(int(old.name[len(host) + 1:])):
+        pid = old.name[len(host) + 1:]
+        if old.is_dir() and pid.isdigit() and not _alive(int(pid)):
             shutil.rmtree(old, ignore_errors=True)
     return Path(root) / f"{host}-{os.getpid()}"
 
@@ -94,11 +95,16 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _left(elapsed: float, done: int, total: int) -> float:
+    """Seconds left at the pace so far; a rollout-based trainer ends on a whole rollout, a little
+    past its total, and then none are."""
+    return elapsed * max(total - done, 0) / done
+
+
 def describe(beat: dict) -> str:
     """``desc: 41% of 1,000,000 steps, ETA 22m10s`` for a beat."""
     done, total = beat["done"], beat["total"]
-    # a rollout-based trainer ends on a whole rollout, a little past its total: nothing is left then
-    eta = duration(beat["elapsed"] * max(total - done, 0) / done) if done else "?"
+    eta = duration(_left(beat["elapsed"], done, total)) if done else "?"
     return f"{beat['desc']}: {100 * done / total:.0f}% of {total:,} {beat['unit']}s, ETA {eta}"
 
 
@@ -174,7 +180,7 @@ class Progress:
             self.bar.update(n)
         elif self.n / self.total >= self._next_log:
             elapsed = time.time() - self.start
-            eta = elapsed * max(self.total - self.n, 0) / max(self.n, 1)
+            eta = _left(elapsed, max(self.n, 1), self.total)
             log.info("%s: %d/%d %s (%.0f%%), %.0fs elapsed, ETA %.0fs",
                      self.desc, self.n, self.total, self.unit, 100 * self.n / self.total, elapsed, eta)
             while self._next_log <= self.n / self.total:

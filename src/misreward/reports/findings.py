@@ -246,8 +246,9 @@ def judge(rec: dict, paper: dict, studies: dict) -> dict:
     elif "ratio" in inp:
         # one ratio, or several (cells, readings); a ratio marked ``beside`` is reported, not judged;
         # an outcome judged in words (what no ratio measures, e.g. an RL result) joins them
-        outs = [outcome] if outcome else []
+        outs = []
         if outcome:
+            outs.append(outcome)
             basis.append(f"{outcome}: {inp['judged']}")
         for r in inp["ratio"] if isinstance(inp["ratio"], list) else [inp["ratio"]]:
             ours = _export_ratio(r["from"], studies) if "from" in r else (r["ours"], "", None)
@@ -347,7 +348,7 @@ def _between(text: str, key: str, body: str) -> str:
 
 
 CELLS = re.compile(r"(<!-- cells (?P<name>[A-Za-z0-9_.-]+) by=(?P<by>[A-Za-z0-9_,]+)(?: show=(?P<show>[A-Za-z0-9_,]+))?"
-                   r"(?: where=(?P<where>[A-Za-z0-9_]+:[A-Za-z0-9_.+:-]+(?:,[A-Za-z0-9_]+:[A-Za-z0-9_.+:-]+)*))? -->\n)"
+                   r"(?: where=(?P<where>\S+))? -->\n)"
                    r".*?(<!-- /cells -->)", re.S)
 CELL_METRICS = ("test_acc", "learned_pref", "learned_gt", "true_pref", "true_gt", "success_pref", "success_gt")
 
@@ -434,7 +435,9 @@ def study_pages(root: Path, studies: dict[str, list[dict]], records: list[dict])
             check(m["name"] in studies, f"{path.name}: no export data/{m['name']}.csv for its cells table; "
                                         f"run `misreward findings --export ROOT --study S --name {m['name']}`")
             show = m["show"].split(",") if m["show"] else []
-            where = dict(kv.split(":", 1) for kv in m["where"].split(",")) if m["where"] else {}
+            pairs = m["where"].split(",") if m["where"] else []
+            check(all(":" in kv for kv in pairs), f"{path.name}: a block's where= takes COL:VALUE pairs; got {m['where']}")
+            where = dict(kv.split(":", 1) for kv in pairs)
             rows = _where(studies[m["name"]], {"where": where})
             check(bool(rows), f"{path.name}: no rows of data/{m['name']}.csv where {m['where']}; fix the block's where=")
             return m.group(1) + cells_table(rows, m["by"].split(","), show) + "\n" + m.group(6)
